@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .adaptive import projected_step
+from .errors import ConfigError
 from .params import param, require, require_bounds
 
 
@@ -59,17 +60,27 @@ class ArmController:
     """The adaptive arm loop; holds Î_η (n×n) and N̂ (n,)."""
 
     def __init__(self, config: ArmControlConfig) -> None:
-        self.config = config
         n = len(config.k9)
         self.n_joints = n
+        self.I_eta_hat = np.diag(config.I_eta_hat0_kgm2)
+        self.N_hat = np.zeros(n)
+        self.reconfigure(config)
+
+    def reconfigure(self, config: ArmControlConfig) -> None:
+        """New gains and bounds for the same joints; the estimates carry over, projected into
+        the new bounds."""
+        n = self.n_joints
+        if len(config.k9) != n:
+            raise ConfigError("k9", config.k9, f"expected {n} elements, one per joint")
+        self.config = config
         self._k9 = np.array(config.k9)
         self._k10 = np.array(config.k10)
         lo, hi = config.inertia_diag_bounds_kgm2
         off = config.offdiag_bound * lo
         self._I_lo = np.where(np.eye(n, dtype=bool), lo, -off)
         self._I_hi = np.where(np.eye(n, dtype=bool), hi, off)
-        self.I_eta_hat = np.diag(config.I_eta_hat0_kgm2)
-        self.N_hat = np.zeros(n)
+        self.I_eta_hat = np.clip(self.I_eta_hat, self._I_lo, self._I_hi)
+        self.N_hat = np.clip(self.N_hat, -config.N_bound_rad_s2, config.N_bound_rad_s2)
 
     def estimates(self) -> dict[str, np.ndarray]:
         return {"I_eta_hat_diag_kgm2": np.diag(self.I_eta_hat).copy(), "N_hat_rad_s2":

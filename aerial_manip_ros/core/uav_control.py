@@ -70,15 +70,21 @@ class UavPositionController:
     """The adaptive position loop; holds the estimates m̂ and F̂_q."""
 
     def __init__(self, config: UavControlConfig, gravity_m_s2: float) -> None:
-        self.config = config
         self.g = gravity_m_s2
+        self.m_hat = config.m_hat0_kg
+        self.Fq_hat = np.zeros(3)
+        self.reconfigure(config)
+
+    def reconfigure(self, config: UavControlConfig) -> None:
+        """New gains and bounds; the estimates carry over, projected into the new bounds."""
+        self.config = config
         self._k1 = np.array(config.k1)
         self._k2 = np.array(config.k2)
         self._gamma_Fq = np.array(config.gamma_Fq)
         self._m_lo, self._m_hi = config.mass_bounds_kg
         self._tan_tilt = math.tan(config.max_tilt_rad)
-        self.m_hat = config.m_hat0_kg
-        self.Fq_hat = np.zeros(3)
+        self.m_hat = min(max(self.m_hat, self._m_lo), self._m_hi)
+        self.Fq_hat = np.clip(self.Fq_hat, -config.Fq_bound_N, config.Fq_bound_N)
 
     def estimates(self) -> dict[str, float | np.ndarray]:
         return {"m_hat_kg": self.m_hat, "Fq_hat_N": self.Fq_hat.copy()}

@@ -99,6 +99,7 @@ _RECEIVE_SELECT_S = 0.05
 _WARN_INTERVAL_S = 1.0
 _KILL_ATTEMPT_TIMEOUT_S = 0.25
 _MOCAP_FUTURE_TOLERANCE_S = 0.01
+_AGE_HISTORY = 100_000  # setpoint ages kept: over 8 min at 200 Hz
 
 
 @dataclass(frozen=True)
@@ -233,6 +234,7 @@ class _Setpoint:
     q_ned_frd: tuple[float, float, float, float]
     thrust: float  # normalized
     stamp_s: float
+    source_stamp_s: float | None  # time.monotonic() of the measurement behind it
 
 
 @dataclass(frozen=True)
@@ -301,6 +303,7 @@ class Px4Link:
         self._ack_waiters: list[_AckWaiter] = []
 
         self._setpoint: _Setpoint | None = None
+        self._setpoint_ages: collections.deque[float] = collections.deque(maxlen=_AGE_HISTORY)
         self._setpoint_stale = False
         self._stream_started_s: float | None = None
         self._setpoints_sent = 0
@@ -493,7 +496,8 @@ class Px4Link:
 
     # --- setpoints ---------------------------------------------------------------------------
 
-    def set_attitude_setpoint(self, quat_W_B_wxyz: Sequence[float], thrust_N: float) -> bool:
+    def set_attitude_setpoint(self, quat_W_B_wxyz: Sequence[float], thrust_N: float,
+                              source_stamp_s: float | None = None) -> bool:
         """The controller's setpoint: attitude of B (FLU) in W (ENU), unit quaternion (w, x, y, z),
         and collective thrust along the body z in N. Converted to NED/FRD and normalized thrust
         (clamped by the thrust model) and streamed until replaced; after ``setpoint_timeout_s``
@@ -502,6 +506,9 @@ class Px4Link:
 
         Returns False, and keeps the last accepted setpoint in force, for a quaternion that cannot
         be normalized (zero, NaN, inf) or a non-finite thrust.
+
+        ``source_stamp_s`` (``time.monotonic()``): when the measurement the setpoint was computed
+        from was taken; :meth:`setpoint_ages` then reports its age each time the setpoint is sent.
         """
         q = _vector(quat_W_B_wxyz, 4, "quat_W_B_wxyz")
         thrust_N = float(thrust_N)
@@ -525,7 +532,7 @@ class Px4Link:
                                    f"stays in force")
             return False
         with self._lock:
-            self._setpoint = _Setpoint(q_ned, thrust, time.monotonic())
+            self._setpoint = _Setpoint(q_ned, thrust, time.monotonic(), source_stamp_s)
         return True
 
     def _setpoint_loop(self) -> None:
@@ -564,10 +571,22 @@ class Px4Link:
             self._conn.mav.set_attitude_target_send(
                 time_boot_ms, target[0], target[1], ATTITUDE_TYPE_MASK, sp.q_ned_frd,
                 0.0, 0.0, 0.0, sp.thrust)
+        sent = time.monotonic()
         with self._lock:
             self._setpoints_sent += 1
             if self._stream_started_s is None:
                 self._stream_started_s = now
+            if sp.source_stamp_s is not None:
+                self._setpoint_ages.append(sent - sp.source_stamp_s)
+
+    def setpoint_ages(self, clear: bool = False) -> list[float]:
+        """Age (s) of the measurement behind each setpoint when it was sent (the newest
+        ``_AGE_HISTORY``), for setpoints given a ``source_stamp_s``."""
+        with self._lock:
+            ages = list(self._setpoint_ages)
+            if clear:
+                self._setpoint_ages.clear()
+        return ages
 
     # --- MOCAP -------------------------------------------------------------------------------
 

@@ -921,16 +921,22 @@ class Xm430RunnerState:
 class Xm430BusRunner:
     """Owns the bus thread: opens the bus in it, cycles at ``rate_hz`` on absolute deadlines
     with the newest :meth:`set_torque` command (zero torque before the first and once a command
-    is older than ``command_timeout_s``; None: never), and on any exit of the loop — stop(),
+    is older than ``command_timeout_s``; None: never) — or, given ``control``, with the torques
+    ``control(reading)`` returns inside each cycle (read, control, write in one period) — calls
+    ``on_cycle(reading)`` after each cycle, and on any exit of the loop — stop(),
     an Xm430BusError, KeyboardInterrupt or SystemExit raised in the thread, or interpreter exit
     — closes the bus (Goal Current 0, Torque Enable 0, port closed)."""
 
     def __init__(self, bus: Xm430Bus, rate_hz: float = 100.0, *,
                  command_timeout_s: float | None = 0.1,
-                 logger: logging.Logger | None = None) -> None:
+                 logger: logging.Logger | None = None,
+                 control: Callable[[JointReading], Sequence[float]] | None = None,
+                 on_cycle: Callable[[JointReading], None] | None = None) -> None:
         if not rate_hz > 0.0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         self.bus = bus
+        self._control = control
+        self._on_cycle = on_cycle
         self.rate_hz = float(rate_hz)
         self.command_timeout_s = command_timeout_s
         self._log = logger if logger is not None else logging.getLogger(__name__)
@@ -1046,8 +1052,14 @@ class Xm430BusRunner:
             deadline = time.monotonic()
             while not self._stop.is_set():
                 t0 = time.monotonic()
-                reading = bus.cycle(self._command(t0))
+                reading = bus.cycle(self._control if self._control is not None
+                                    else self._command(t0))
                 elapsed = time.monotonic() - t0
+                if self._on_cycle is not None:
+                    try:
+                        self._on_cycle(reading)
+                    except Exception as err:  # a consumer's bug must not stop the bus
+                        self._log.error("XM430 on_cycle callback failed: %r", err)
                 state = bus.state()
                 deadline, skipped = next_deadline(deadline, period, time.monotonic())
                 with self._lock:

@@ -447,6 +447,11 @@ class DxlBusEmulator:
 
     # -- status --------------------------------------------------------------------------------
 
+    def any_torque_enabled(self) -> bool:
+        """Some servo has its torque on (cheap: for a loop that runs at the physics rate)."""
+        with self._lock:
+            return any(s.table["torque_enable"] == 1 for s in self._servos.values())
+
     def status(self) -> DxlBusEmulatorStatus:
         """A snapshot of the bus."""
         with self._lock:

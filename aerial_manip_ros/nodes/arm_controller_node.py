@@ -1,0 +1,172 @@
+"""The arm controller node: the XM430 bus at 100 Hz and the paper's adaptive arm loop.
+
+The bus thread (:class:`~aerial_manip_ros.drivers.xm430_bus.Xm430BusRunner`) reads the joints,
+runs :class:`~aerial_manip_ros.core.arm_control.ArmController` (eqs. 23-25) on the newest arm
+reference and writes Goal Current, all in one 10 ms cycle, then publishes ``joint_states``
+(sensor_msgs/JointState; effort: the servo model's torque of Present Current, N·m).
+
+With no reference yet, or one older than ``reference_timeout_s``, the arm holds the position it
+had when the reference went missing (zero rates). A bus failure turns the torque off (the
+driver's safe shutdown) and is reported in ``diagnostics``; the node keeps running.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ..core.arm_control import ArmControlConfig, ArmController
+from ..core.params import param, require, section
+from ..drivers.xm430_bus import (
+    JointReading,
+    Xm430Bus,
+    Xm430BusConfig,
+    Xm430BusError,
+    Xm430BusRunner,
+)
+from .common import (
+    COMMAND_QOS,
+    ERROR,
+    OK,
+    SENSOR_QOS,
+    WARN,
+    Diagnostics,
+    NodeStartupError,
+    RateMeter,
+    run_node,
+    status,
+)
+from .msgs import JointReference, from_joint_reference, joint_state_msg
+from .ros_params import ParamBinding
+
+
+@dataclass(frozen=True)
+class ArmControllerNodeConfig:
+    rate_hz: float = param(100.0, units="Hz", min=10.0, max=500.0, read_only=True,
+                           description="bus cycle and arm loop rate")
+    reference_timeout_s: float = param(0.1, units="s", positive=True, max=2.0,
+                                       description="an older arm reference: hold position")
+    port_wait_s: float = param(10.0, units="s", min=0.0, read_only=True,
+                               description="wait this long for the bus device to appear")
+    controller: ArmControlConfig = section(ArmControlConfig)
+    bus: Xm430BusConfig = section(Xm430BusConfig)
+
+    def __post_init__(self) -> None:
+        n = len(self.bus.joints)
+        for key in ("k9", "k10", "I_eta_hat0_kgm2"):
+            value = getattr(self.controller, key)
+            require(len(value) == n, f"controller.{key}", value,
+                    f"expected {n} elements, one per joint of bus.joints")
+
+
+class ArmControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("arm_controller")
+        self.params = ParamBinding(self, ArmControllerNodeConfig,
+                                   live=("controller", "reference_timeout_s"),
+                                   on_change=self._reconfigure)
+        self.params.check_undeclared()
+        cfg: ArmControllerNodeConfig = self.params.config
+        self.names = tuple(j.name for j in cfg.bus.joints)
+        self.controller = ArmController(cfg.controller)
+        self._lock = threading.Lock()
+        self._ref: JointReference | None = None
+        self._hold: np.ndarray | None = None
+        self._holding_since: float | None = None
+        self._tau = np.zeros(len(self.names))
+        self._rate = RateMeter()
+        self._pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
+        self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
+                                 COMMAND_QOS)
+        self._wait_for_port(cfg.bus.port, cfg.port_wait_s)
+        self.runner = Xm430BusRunner(Xm430Bus(cfg.bus), cfg.rate_hz, command_timeout_s=None,
+                                     control=self._control, on_cycle=self._publish)
+        try:
+            self.runner.start()
+        except Xm430BusError as err:
+            raise NodeStartupError(f"arm bus start-up failed: {err}") from None
+        Diagnostics(self, self._diagnostics)
+
+    @staticmethod
+    def _wait_for_port(port: str, wait_s: float) -> None:
+        deadline = time.monotonic() + wait_s
+        while not os.path.exists(port):
+            if time.monotonic() > deadline:
+                raise NodeStartupError(f"bus.port {port!r} does not exist (waited {wait_s} s)")
+            time.sleep(0.05)
+
+    def _reconfigure(self, cfg: ArmControllerNodeConfig) -> None:
+        with self._lock:
+            self.controller.reconfigure(cfg.controller)
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        ref = from_joint_reference(msg, self.names)
+        if ref is None:
+            self.get_logger().warning(f"arm reference ignored: joints {list(msg.joint_names)} "
+                                      f"(need {list(self.names)}) or a non-finite value")
+            return
+        with self._lock:
+            self._ref = ref
+
+    def _control(self, reading: JointReading) -> np.ndarray:
+        """(bus thread) τ_η for this cycle."""
+        now = time.time()  # ROS time: the system clock
+        with self._lock:
+            ref = self._ref
+            if ref is not None and now - ref.stamp_s <= self.params.config.reference_timeout_s:
+                if self._hold is not None:
+                    self.get_logger().info("arm reference back: tracking")
+                self._hold = None
+                eta_d, eta_dot_d, eta_ddot_d = ref.eta, ref.eta_dot, ref.eta_ddot
+            else:
+                if self._hold is None:
+                    self._hold = reading.eta_rad.copy()
+                    self._holding_since = now
+                    if ref is not None:
+                        self.get_logger().warning("arm reference stale: holding position")
+                zero = np.zeros_like(self._hold)
+                eta_d, eta_dot_d, eta_ddot_d = self._hold, zero, zero
+            tau = self.controller.step(1.0 / self.params.config.rate_hz, reading.eta_rad,
+                                       reading.eta_dot_rad_s, eta_d, eta_dot_d, eta_ddot_d)
+            self._tau = tau
+        return tau
+
+    def _publish(self, reading: JointReading) -> None:
+        """(bus thread) joint_states of this cycle, stamped at the read."""
+        stamp = time.time() - (time.monotonic() - reading.stamp_s)
+        self._pub.publish(joint_state_msg(stamp, self.names, reading.eta_rad,
+                                          reading.eta_dot_rad_s, reading.tau_est_Nm))
+        self._rate.tick()
+
+    def _diagnostics(self):
+        state = self.runner.state()
+        values = {"rate_hz": self._rate.rate_hz(), "cycles": state.cycles,
+                  "late_ticks": state.late_ticks, "max_cycle_ms": 1e3 * state.max_cycle_s}
+        if state.last_error is not None or not state.running:
+            return [status("bus", ERROR, f"bus stopped: {state.last_error}", **values)]
+        bus = state.bus
+        if bus is not None:
+            values.update(failures=str(list(bus.failures)))
+        with self._lock:
+            holding = self._hold is not None
+        return [status("bus", OK, "cycling", **values),
+                status("reference", WARN if holding else OK,
+                       "holding position (no fresh reference)" if holding else "tracking")]
+
+    def close(self) -> None:
+        self.runner.stop()
+
+
+def main(args=None) -> int:
+    return run_node("arm_controller", ArmControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,188 @@
+"""What every node shares: start-up with validated parameters, QoS, diagnostics, rates, time.
+
+A node module defines a ``Node`` subclass whose constructor takes its parameters through a
+:class:`~.ros_params.ParamBinding` and a ``main(args=None)`` that calls :func:`run_node`. An
+invalid parameter stops the node at start-up with one line naming it (exit status 2); Ctrl-C
+and SIGTERM close it cleanly (its ``close()`` stops its drivers), exit status 0.
+"""
+
+from __future__ import annotations
+
+import collections
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+from ..core.errors import ConfigError
+
+SENSOR_QOS = qos_profile_sensor_data
+"""Sensor streams (MOCAP poses, odometry, joint states): best effort, newest first."""
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+"""References and commands: reliable, depth 1 (only the newest matters)."""
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""Events a late subscriber must still see (the mission start)."""
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3  # diagnostic_msgs/DiagnosticStatus levels
+
+
+def resolve_config_path(name: str, key: str) -> Path:
+    """``name`` as given, else under the package's installed ``config/`` (share directory),
+    else under the source tree's; ConfigError(key) when it is nowhere."""
+    candidates = [Path(name)]
+    if not Path(name).is_absolute():
+        try:
+            from ament_index_python.packages import get_package_share_directory
+
+            candidates.append(Path(get_package_share_directory("aerial_manip_ros")) / "config"
+                              / name)
+        except (ImportError, LookupError, ValueError):
+            pass
+        candidates.append(Path(__file__).resolve().parents[2] / "config" / name)
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise ConfigError(key, name, "no such file (looked in "
+                                 f"{', '.join(str(c) for c in candidates)})")
+
+
+def stamp_to_s(stamp: Time) -> float:
+    """A message stamp in seconds (ROS time: the system clock)."""
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def s_to_stamp(t_s: float) -> Time:
+    sec = int(t_s // 1)
+    return Time(sec=sec, nanosec=min(int(round((t_s - sec) * 1e9)), 999_999_999))
+
+
+def ros_now_s(node: Node) -> float:
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
+def ros_to_monotonic_s(t_ros_s: float) -> float:
+    """A ROS (system clock) time on the ``time.monotonic()`` clock the drivers use."""
+    return t_ros_s - (time.time() - time.monotonic())
+
+
+class RateMeter:
+    """Events per second over the last ``window_s`` (s) of arrivals on the monotonic clock."""
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self.window_s = window_s
+        self._times: collections.deque[float] = collections.deque()
+        self.count = 0
+
+    def tick(self, now_s: float | None = None) -> None:
+        now = time.monotonic() if now_s is None else now_s
+        self._times.append(now)
+        self.count += 1
+        self._trim(now)
+
+    def _trim(self, now: float) -> None:
+        while self._times and now - self._times[0] > self.window_s:
+            self._times.popleft()
+
+    def rate_hz(self, now_s: float | None = None) -> float:
+        now = time.monotonic() if now_s is None else now_s
+        self._trim(now)
+        if len(self._times) < 2:
+            return 0.0
+        span = max(now - self._times[0], self._times[-1] - self._times[0])
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+
+def status(name: str, level: int, message: str, **values: object) -> DiagnosticStatus:
+    """A DiagnosticStatus; ``values`` become its key/value pairs (floats with 4 significant
+    digits)."""
+    pairs = [KeyValue(key=k, value=f"{v:.4g}" if isinstance(v, float) else str(v))
+             for k, v in values.items()]
+    return DiagnosticStatus(level=bytes([level]), name=name, message=message,
+                            hardware_id="aerial_manip_ros", values=pairs)
+
+
+class Diagnostics:
+    """Publishes ``diagnostics`` (relative, so it follows the node's namespace) at ``rate_hz``
+    from the statuses ``collect()`` returns."""
+
+    def __init__(self, node: Node, collect: Callable[[], Sequence[DiagnosticStatus]],
+                 rate_hz: float = 2.0, callback_group=None) -> None:
+        self._node = node
+        self._collect = collect
+        self._pub = node.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self._timer = node.create_timer(1.0 / rate_hz, self.publish,
+                                        callback_group=callback_group)
+
+    def publish(self) -> None:
+        node = self._node
+        try:
+            statuses = list(self._collect())
+        except Exception as err:  # a diagnostics bug must not take the node down
+            statuses = [status(node.get_name(), ERROR, f"diagnostics failed: {err!r}")]
+        prefix = node.get_fully_qualified_name().lstrip("/")
+        for s in statuses:
+            s.name = f"{prefix}: {s.name}" if s.name else prefix
+        msg = DiagnosticArray(status=statuses)
+        msg.header.stamp = node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+
+
+class NodeStartupError(RuntimeError):
+    """The node cannot start (a device missing, a driver refusing): exit status 1."""
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None,
+             threads: int = 2) -> int:
+    """Init rclpy, build the node, spin until Ctrl-C/SIGTERM, close it, shut down.
+
+    Returns the exit status: 0 after a clean stop, 1 when it cannot start, 2 when the
+    parameters are invalid.
+    """
+    rclpy.init(args=args)
+    # SIGTERM (systemd, a launcher, `kill`) stops the node as Ctrl-C does
+    signal.signal(signal.SIGTERM, _interrupt)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        executor = MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(node)
+        executor.spin()
+    except ConfigError as err:
+        print(f"[{name}] invalid parameter: {err}", file=sys.stderr, flush=True)
+        code = 2
+    except NodeStartupError as err:
+        print(f"[{name}] cannot start: {err}", file=sys.stderr, flush=True)
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,275 @@
+"""The reference node: the NSB generator (eq. 10 with the JAL and OA subtasks) on the measured
+state, from the end-effector reference to the UAV and arm references.
+
+Inputs: ``odom`` (nav_msgs/Odometry), ``joint_states`` (sensor_msgs/JointState) and the
+end-effector reference, either the mission of a scenario file (``ee_reference.source:
+scenario``: take-off and C path, started by ``mission/start`` from the UAV controller) or the
+topic ``reference/ee`` (trajectory_msgs/MultiDOFJointTrajectory, joint ``ee``; held at rest once
+older than ``ee_reference.timeout_s``). Before the mission starts the end-effector reference is
+the point where the end-effector was when the state first arrived.
+
+Outputs at ``rate_hz``: ``reference/uav`` (MultiDOFJointTrajectory: p_W_Bd, ψ_d and rates),
+``reference/arm`` (JointTrajectory: η_d, η̇_d, η̈_d) and ``reference/ee_desired``
+(PointStamped, the end-effector reference in use); ``markers`` (visualization_msgs/MarkerArray:
+obstacles as spheres of radius R and r, the end-effector path, the UAV reference path) at
+``marker_rate_hz``.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+from geometry_msgs.msg import Point, PointStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA, Header
+from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..core.errors import ConfigError
+from ..core.nsb import NsbConfig, NsbGenerator
+from ..core.params import param, require, section
+from ..core.rig import RigConfig, RigModel
+from ..core.rotations import R_to_euler_zxy, quat_to_R
+from ..core.trajectory import MissionConfig, MissionTrajectory
+from .common import (
+    COMMAND_QOS,
+    LATCHED_QOS,
+    OK,
+    SENSOR_QOS,
+    WARN,
+    Diagnostics,
+    RateMeter,
+    resolve_config_path,
+    ros_now_s,
+    run_node,
+    s_to_stamp,
+    stamp_to_s,
+    status,
+)
+from .msgs import (
+    WORLD_FRAME,
+    JointReference,
+    OdometrySample,
+    PointReference,
+    from_joint_state,
+    from_odometry,
+    from_point_reference,
+    joint_reference_msg,
+    point_reference_msg,
+)
+from .ros_params import ParamBinding
+
+
+@dataclass(frozen=True)
+class EeReferenceConfig:
+    """Where the end-effector reference comes from."""
+
+    source: str = param("scenario", choices=("scenario", "topic"), read_only=True,
+                        description="a scenario file's mission, or the topic reference/ee")
+    scenario_file: str = param("scenarios/example2_oa.yaml", read_only=True,
+                               description="scenario YAML (absolute, or under the package's "
+                                           "config/)")
+    case: str = param("", read_only=True, description="case of the scenario whose mission is "
+                                                      "flown (\"\": the first)")
+    timeout_s: float = param(0.2, units="s", positive=True,
+                             description="topic source: an older reference is held at rest")
+
+
+@dataclass(frozen=True)
+class ReferenceNodeConfig:
+    rate_hz: float = param(200.0, units="Hz", min=50.0, max=500.0, read_only=True,
+                           description="NSB step rate")
+    marker_rate_hz: float = param(10.0, units="Hz", positive=True, max=50.0, read_only=True,
+                                  description="RViz markers rate")
+    state_timeout_s: float = param(0.2, units="s", positive=True,
+                                   description="odometry or joint states older: reported stale")
+    ee_reference: EeReferenceConfig = section(EeReferenceConfig)
+    rig: RigConfig = section(RigConfig)
+    nsb: NsbConfig = section(NsbConfig)
+
+    def __post_init__(self) -> None:
+        require(bool(self.rig.arm.joints), "rig.arm.joints", self.rig.arm.joints,
+                "the arm needs at least one joint")
+
+
+def load_mission(cfg: EeReferenceConfig) -> MissionConfig:
+    """The mission of the configured scenario case."""
+    from ..twin.scenario import load_scenario  # the scenario format lives with the twin
+
+    path = resolve_config_path(cfg.scenario_file, "ee_reference.scenario_file")
+    try:
+        scenario = load_scenario(path)
+    except ConfigError as err:
+        raise ConfigError("ee_reference.scenario_file", str(path), str(err)) from None
+    cases = {c.name: c for c in scenario.cases}
+    if cfg.case and cfg.case not in cases:
+        raise ConfigError("ee_reference.case", cfg.case, f"not a case of {path.name}; expected "
+                                                         f"one of {sorted(cases)}")
+    return (cases[cfg.case] if cfg.case else scenario.cases[0]).config.mission
+
+
+class ReferenceNode(Node):
+    def __init__(self) -> None:
+        super().__init__("reference")
+        self.params = ParamBinding(self, ReferenceNodeConfig,
+                                   live=("state_timeout_s", "ee_reference.timeout_s"))
+        self.params.check_undeclared()
+        cfg: ReferenceNodeConfig = self.params.config
+        self.rig = RigModel(cfg.rig)
+        self.names = tuple(j.name for j in cfg.rig.arm.joints)
+        self.nsb = NsbGenerator(cfg.nsb, self.rig)
+        self.mission_config = (load_mission(cfg.ee_reference)
+                               if cfg.ee_reference.source == "scenario" else None)
+        self.mission: MissionTrajectory | None = None
+        self._mission_start_s: float | None = None
+        self._lock = threading.Lock()
+        self._odom: OdometrySample | None = None
+        self._joints: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._ee_topic: PointReference | None = None
+        self._hold_W_E: np.ndarray | None = None
+        self._dt = 1.0 / cfg.rate_hz
+        self._rate = RateMeter()
+        self._uav_path: collections.deque = collections.deque(maxlen=600)
+        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joints, SENSOR_QOS)
+        self.create_subscription(Header, "mission/start", self._on_start, LATCHED_QOS)
+        if cfg.ee_reference.source == "topic":
+            self.create_subscription(MultiDOFJointTrajectory, "reference/ee", self._on_ee,
+                                     COMMAND_QOS)
+        self._uav_pub = self.create_publisher(MultiDOFJointTrajectory, "reference/uav",
+                                              COMMAND_QOS)
+        self._arm_pub = self.create_publisher(JointTrajectory, "reference/arm", COMMAND_QOS)
+        self._ee_pub = self.create_publisher(PointStamped, "reference/ee_desired", 10)
+        self._marker_pub = self.create_publisher(MarkerArray, "markers", 1)
+        self.create_timer(self._dt, self._tick)
+        self.create_timer(1.0 / cfg.marker_rate_hz, self._publish_markers)
+        Diagnostics(self, self._diagnostics)
+
+    # -- inputs --------------------------------------------------------------------------------
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        sample = from_odometry(msg)
+        if sample is not None:
+            self._odom = sample
+
+    def _on_joints(self, msg: JointState) -> None:
+        joints = from_joint_state(msg, self.names)
+        if joints is not None:
+            self._joints = joints
+
+    def _on_ee(self, msg: MultiDOFJointTrajectory) -> None:
+        ref = from_point_reference(msg)
+        if ref is not None:
+            self._ee_topic = ref
+
+    def _on_start(self, msg: Header) -> None:
+        with self._lock:
+            if self.mission_config is None or self._mission_start_s is not None or \
+                    self._hold_W_E is None:
+                return
+            self.mission = MissionTrajectory(self.mission_config, self._hold_W_E)
+            self._mission_start_s = stamp_to_s(msg.stamp)
+        self.get_logger().info(f"mission started ({self.mission.duration_s:.1f} s)")
+
+    # -- the NSB step --------------------------------------------------------------------------
+
+    def _ee_reference(self, now: float) -> tuple[np.ndarray, np.ndarray]:
+        """(p_W_Ed, ṗ_W_Ed) now."""
+        if self.mission is not None:
+            p, v, _ = self.mission.sample(now - self._mission_start_s)
+            return p, v
+        ref = self._ee_topic
+        if ref is not None:
+            if now - ref.stamp_s <= self.params.config.ee_reference.timeout_s:
+                return ref.p_W, ref.v_W
+            return ref.p_W, np.zeros(3)
+        return self._hold_W_E, np.zeros(3)
+
+    def _tick(self) -> None:
+        odom, joints = self._odom, self._joints
+        if odom is None or joints is None:
+            return
+        now = ros_now_s(self)
+        euler = R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))
+        q = np.concatenate([odom.p_W_B, euler, joints[1]])
+        with self._lock:
+            if self._hold_W_E is None:
+                self._hold_W_E = self.rig.fk(q)
+                self.nsb.reset(q)
+            p_ed, v_ed = self._ee_reference(now)
+        ref = self.nsb.step(self._dt, q, p_ed, v_ed)
+        self._uav_pub.publish(point_reference_msg(PointReference(
+            now, ref.p_W_Bd, ref.v_W_Bd, ref.a_W_Bd, ref.psi_d, ref.psi_dot_d, ref.psi_ddot_d),
+            "base_link"))
+        self._arm_pub.publish(joint_reference_msg(JointReference(
+            now, self.names, ref.eta_d, ref.eta_dot_d, ref.eta_ddot_d)))
+        ee = PointStamped()
+        ee.header.stamp, ee.header.frame_id = s_to_stamp(now), WORLD_FRAME
+        ee.point = Point(x=float(p_ed[0]), y=float(p_ed[1]), z=float(p_ed[2]))
+        self._ee_pub.publish(ee)
+        self._rate.tick()
+        if self._rate.count % 20 == 0:
+            self._uav_path.append(Point(x=float(ref.p_W_Bd[0]), y=float(ref.p_W_Bd[1]),
+                                        z=float(ref.p_W_Bd[2])))
+
+    # -- markers, diagnostics ------------------------------------------------------------------
+
+    def _publish_markers(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        markers = []
+        obstacles = self.params.config.nsb.subtasks.obstacle_avoidance.obstacles
+        for i, obstacle in enumerate(obstacles):
+            for ns, radius, colour in (("obstacle_R", obstacle.activation_distance_m,
+                                        ColorRGBA(r=1.0, g=0.8, b=0.0, a=0.15)),
+                                       ("obstacle_r", obstacle.safety_distance_m,
+                                        ColorRGBA(r=1.0, g=0.1, b=0.1, a=0.35))):
+                m = Marker(ns=ns, id=i, type=Marker.SPHERE, action=Marker.ADD, color=colour)
+                m.header.stamp, m.header.frame_id = stamp, WORLD_FRAME
+                m.pose.position = Point(x=obstacle.center_m[0], y=obstacle.center_m[1],
+                                        z=obstacle.center_m[2])
+                m.pose.orientation.w = 1.0
+                m.scale.x = m.scale.y = m.scale.z = 2.0 * radius
+                markers.append(m)
+        if self.mission is not None:
+            t = np.arange(0.0, self.mission.duration_s, 0.1)
+            markers.append(self._line("ee_path", [self.mission.sample(ti)[0] for ti in t],
+                                      ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0), stamp))
+        if self._uav_path:
+            m = self._line("uav_reference_path", [], ColorRGBA(r=0.1, g=0.8, b=0.2, a=1.0), stamp)
+            m.points = list(self._uav_path)
+            markers.append(m)
+        self._marker_pub.publish(MarkerArray(markers=markers))
+
+    @staticmethod
+    def _line(ns: str, points, colour: ColorRGBA, stamp) -> Marker:
+        m = Marker(ns=ns, id=0, type=Marker.LINE_STRIP, action=Marker.ADD, color=colour)
+        m.header.stamp, m.header.frame_id = stamp, WORLD_FRAME
+        m.pose.orientation.w = 1.0
+        m.scale.x = 0.01
+        m.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]
+        return m
+
+    def _diagnostics(self):
+        now = ros_now_s(self)
+        timeout = self.params.config.state_timeout_s
+        ages = {"odometry_age_s": now - self._odom.stamp_s if self._odom else float("inf"),
+                "joint_states_age_s": now - self._joints[0] if self._joints else float("inf")}
+        stale = [k for k, v in ages.items() if v > timeout]
+        started = self._mission_start_s is not None
+        message = (f"waiting for {', '.join(stale)}" if stale else
+                   f"mission at {now - self._mission_start_s:.1f} s" if started else "holding")
+        return [status("nsb", WARN if stale else OK, message, rate_hz=self._rate.rate_hz(),
+                       damping=float(self.nsb.last_damping), **ages)]
+
+
+def main(args=None) -> int:
+    return run_node("reference", ReferenceNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,300 @@
+"""The twin node: the hardware of the rig, played by MuJoCo in real time.
+
+It is not part of the rig's software: it stands where the vehicle, the MOCAP system and the
+OpenCR bus are, and the rig's nodes reach it through the same interfaces as the hardware:
+
+- PX4: MAVLink over UDP (:class:`~aerial_manip_ros.twin.px4_emulator.Px4Emulator`);
+- the XM430 servos: Dynamixel Protocol 2.0 on a pseudo-terminal, linked at ``dxl_port_link``
+  (like /dev/ttyACM0; :class:`~aerial_manip_ros.twin.dxl_emulator.DxlBusEmulator`);
+- MOCAP: geometry_msgs/PoseStamped on ``mocap/pose`` at 120 Hz, as vrpn_mocap or natnet_ros2
+  publish it, stamped at the capture time, with configurable noise, latency and dropouts
+  (random ones, and ``twin/mocap_enabled`` (std_srvs/SetBool) to cut the stream at will).
+
+For evaluation only it publishes the truth: ``twin/odom_truth`` (nav_msgs/Odometry of the base)
+and ``twin/ee_truth`` (geometry_msgs/PointStamped of the end-effector). Until a servo's torque
+goes on, the arm rests on a stand (a joint PD at its start angles), as on the bench.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from std_srvs.srv import SetBool
+
+from ..core.params import param, require, section
+from ..core.rotations import quat_multiply, quat_normalize
+from ..twin.dxl_emulator import DxlBusEmulator, DxlBusEmulatorConfig
+from ..twin.plant import TwinPlant
+from ..twin.px4_emulator import Px4Emulator, Px4EmulatorConfig
+from ..twin.realtime import RealtimeTwin
+from ..twin.scenario import PlantConfig
+from .common import (
+    ERROR,
+    OK,
+    SENSOR_QOS,
+    WARN,
+    Diagnostics,
+    RateMeter,
+    run_node,
+    s_to_stamp,
+    status,
+)
+from .msgs import BASE_FRAME, WORLD_FRAME, OdometrySample, odometry_msg, quat_msg
+from .ros_params import ParamBinding
+
+
+@dataclass(frozen=True)
+class MocapSimConfig:
+    """The simulated MOCAP system."""
+
+    rate_hz: float = param(120.0, units="Hz", positive=True, max=1000.0, read_only=True,
+                           description="pose rate")
+    position_noise_m: float = param(0.001, units="m", min=0.0, description="σ per axis")
+    attitude_noise_rad: float = param(0.0087, units="rad", min=0.0,
+                                      description="σ per axis of a small rotation")
+    latency_s: float = param(0.004, units="s", min=0.0, max=0.5,
+                             description="capture to publication")
+    dropout_probability: float = param(0.0, min=0.0, max=1.0,
+                                       description="chance that a sample is lost")
+    frame_id: str = param("world", description="header.frame_id of the poses")
+    seed: int = param(0, min=0, read_only=True, description="noise seed")
+
+
+@dataclass(frozen=True)
+class TwinServoConfig:
+    """One servo of the emulated bus."""
+
+    servo_id: int = param(1, min=0, max=252, read_only=True, description="DYNAMIXEL ID")
+    joint: int = param(0, min=0, read_only=True, description="joint index in the plant")
+    zero_offset_ticks: int = param(2048, units="tick", read_only=True,
+                                   description="Present Position at η = 0")
+    direction: int = param(1, min=-1, max=1, read_only=True,
+                           description="+1: servo and joint turn the same way, -1: opposite")
+
+
+_SERVOS = (TwinServoConfig(1, 0, 2048, 1), TwinServoConfig(2, 1, 2048, 1),
+           TwinServoConfig(3, 2, 2048, 1))
+
+
+@dataclass(frozen=True)
+class TwinNodeConfig:
+    physics_hz: float = param(1000.0, units="Hz", min=500.0, read_only=True,
+                              description="MuJoCo step rate")
+    truth_rate_hz: float = param(50.0, units="Hz", positive=True, read_only=True,
+                                 description="rate of twin/odom_truth and twin/ee_truth")
+    dxl_port_link: str = param("/tmp/aerial_manip_ros/ttyDXL", read_only=True,
+                               description="symlink made to the bus pseudo-terminal")
+    stand_kp: float = param(8.0, units="N·m/rad", min=0.0, read_only=True,
+                            description="stiffness of the arm's stand before torque-on")
+    stand_kd: float = param(0.4, units="N·m·s/rad", min=0.0, read_only=True,
+                            description="damping of the arm's stand")
+    plant: PlantConfig = section(PlantConfig)
+    mocap: MocapSimConfig = section(MocapSimConfig)
+    px4: Px4EmulatorConfig = section(Px4EmulatorConfig)
+    dxl: DxlBusEmulatorConfig = section(DxlBusEmulatorConfig)
+    servos: tuple[TwinServoConfig, ...] = param(_SERVOS, read_only=True,
+                                                description="the servos on the bus")
+
+    def __post_init__(self) -> None:
+        ids = [s.servo_id for s in self.servos]
+        require(len(set(ids)) == len(ids), "servos", ids, "servo ids must be unique")
+
+
+def small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(rotvec))
+    if angle < 1e-12:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    axis = rotvec / angle
+    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+
+
+class TwinNode(Node):
+    def __init__(self) -> None:
+        super().__init__("twin")
+        self.params = ParamBinding(self, TwinNodeConfig, live=("mocap",))
+        self.params.check_undeclared()
+        cfg: TwinNodeConfig = self.params.config
+        self._rng = np.random.default_rng(cfg.mocap.seed)
+        plant = TwinPlant(timestep_s=1.0 / cfg.physics_hz, mass_scale=cfg.plant.mass_scale,
+                          inertia_scale=cfg.plant.inertia_scale)
+        plant.place(np.array(cfg.plant.start_position_m), cfg.plant.start_yaw_rad,
+                    np.array(cfg.plant.initial_eta_rad), on_ground=cfg.plant.on_ground)
+        self.twin = RealtimeTwin(plant, physics_hz=cfg.physics_hz)
+        self.px4 = Px4Emulator(cfg.px4, self.twin)
+        self.dxl = DxlBusEmulator(cfg.dxl, self.twin, {
+            s.servo_id: (s.joint, s.zero_offset_ticks, s.direction) for s in cfg.servos})
+        self._stand_eta = np.array(cfg.plant.initial_eta_rad)
+        self._on_stand = True
+        self.twin.add_loop(cfg.physics_hz, self._stand, name="arm_stand")
+        self.twin.add_loop(cfg.mocap.rate_hz, self._capture, name="mocap")
+        self.twin.add_loop(cfg.truth_rate_hz, self._capture_truth, name="truth")
+
+        self._pose_pub = self.create_publisher(PoseStamped, "mocap/pose", SENSOR_QOS)
+        self._truth_pub = self.create_publisher(Odometry, "twin/odom_truth", SENSOR_QOS)
+        self._ee_pub = self.create_publisher(PointStamped, "twin/ee_truth", SENSOR_QOS)
+        self.create_service(SetBool, "twin/mocap_enabled", self._set_mocap_enabled)
+        self._mocap_enabled = True
+        self._queue: list[tuple[float, int, object]] = []  # (release time, seq, message)
+        self._seq = 0
+        self._cv = threading.Condition()
+        self._stop = threading.Event()
+        self._published = RateMeter()
+        self._dropped = 0
+        self._wall_minus_sim: float | None = None
+
+        self.twin.start()
+        self.px4.start()
+        self.dxl.start()
+        self._link_port(cfg.dxl_port_link)
+        self._sender = threading.Thread(target=self._send_loop, name="mocap_sender",
+                                        daemon=True)
+        self._sender.start()
+        Diagnostics(self, self._diagnostics)
+        self.get_logger().info(f"twin up: bus at {cfg.dxl_port_link} -> {self.dxl.port_path}, "
+                               f"MAVLink {cfg.px4.url}")
+
+    # -- the arm's stand, MOCAP and truth (physics thread) -------------------------------------
+
+    def _stand(self, t_s: float, plant: TwinPlant) -> None:
+        if not self._on_stand:
+            return
+        if self.dxl.any_torque_enabled():
+            self._on_stand = False
+            return
+        cfg = self.params.config
+        state = self.twin.snapshot()
+        plant.set_joint_torques(cfg.stand_kp * (self._stand_eta - state.eta_rad)
+                                - cfg.stand_kd * state.eta_dot_rad_s)
+
+    def _wall_time(self, t_sim_s: float) -> float:
+        """The ROS time of simulated time ``t_sim_s`` (the twin runs in real time)."""
+        now = time.time()
+        offset = now - t_sim_s
+        if self._wall_minus_sim is None or offset < self._wall_minus_sim - 0.05 or \
+                offset > self._wall_minus_sim + 0.05:
+            self._wall_minus_sim = offset  # start, or the physics thread resynchronized
+        return t_sim_s + self._wall_minus_sim
+
+    def _capture(self, t_s: float, plant: TwinPlant) -> None:
+        cfg = self.params.config.mocap
+        if not self._mocap_enabled or self._rng.random() < cfg.dropout_probability:
+            self._dropped += 1
+            return
+        state = self.twin.snapshot()
+        p = state.p_W_B + self._rng.normal(0.0, cfg.position_noise_m, 3)
+        dq = small_rotation_quat(self._rng.normal(0.0, cfg.attitude_noise_rad, 3))
+        q = quat_normalize(quat_multiply(state.quat_W_B_wxyz, dq))
+        stamp = self._wall_time(t_s)
+        msg = PoseStamped()
+        msg.header.stamp = s_to_stamp(stamp)
+        msg.header.frame_id = cfg.frame_id
+        msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, p)
+        msg.pose.orientation = quat_msg(q)
+        self._enqueue(stamp + cfg.latency_s, msg)
+
+    def _capture_truth(self, t_s: float, plant: TwinPlant) -> None:
+        state = self.twin.snapshot()
+        stamp = self._wall_time(t_s)
+        odom = odometry_msg(OdometrySample(stamp, state.p_W_B, state.quat_W_B_wxyz,
+                                           state.v_W_B, state.omega_B, np.zeros((6, 6)),
+                                           np.zeros((6, 6))), WORLD_FRAME, BASE_FRAME)
+        ee = PointStamped()
+        ee.header.stamp = odom.header.stamp
+        ee.header.frame_id = WORLD_FRAME
+        ee.point.x, ee.point.y, ee.point.z = map(float, state.p_W_E)
+        self._enqueue(stamp, odom)
+        self._enqueue(stamp, ee)
+
+    def _enqueue(self, release_s: float, msg: object) -> None:
+        with self._cv:
+            self._seq += 1
+            heapq.heappush(self._queue, (release_s, self._seq, msg))
+            self._cv.notify()
+
+    def _send_loop(self) -> None:
+        """Publishes each message at its release time (the simulated MOCAP latency)."""
+        publishers = {PoseStamped: self._pose_pub, PointStamped: self._ee_pub,
+                      Odometry: self._truth_pub}
+        while not self._stop.is_set():
+            with self._cv:
+                while not self._queue and not self._stop.is_set():
+                    self._cv.wait(0.1)
+                if self._stop.is_set():
+                    return
+                release, _, msg = self._queue[0]
+                delay = release - time.time()
+                if delay > 0:
+                    self._cv.wait(delay)
+                    continue
+                heapq.heappop(self._queue)
+            publishers[type(msg)].publish(msg)
+            if isinstance(msg, PoseStamped):
+                self._published.tick()
+
+    def _set_mocap_enabled(self, request: SetBool.Request, response: SetBool.Response
+                           ) -> SetBool.Response:
+        self._mocap_enabled = bool(request.data)
+        response.success = True
+        response.message = f"MOCAP {'on' if request.data else 'off'}"
+        self.get_logger().warning(response.message)
+        return response
+
+    def _link_port(self, link: str) -> None:
+        path = Path(link)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}")
+        tmp.unlink(missing_ok=True)
+        tmp.symlink_to(self.dxl.port_path)
+        tmp.replace(path)  # atomic: a bus driver never sees a half-made link
+
+    # -- diagnostics and shutdown --------------------------------------------------------------
+
+    def _diagnostics(self):
+        failures = []
+        for what in (self.twin, self.px4, self.dxl):
+            try:
+                what.check()
+            except Exception as err:
+                failures.append(str(err))
+        px4 = self.px4.status()
+        physics = status("physics", ERROR if failures else (WARN if self.twin.overruns else OK),
+                         "; ".join(failures) or "running", sim_time_s=self.twin.time_s,
+                         overruns=self.twin.overruns)
+        mocap = status("mocap", OK if self._mocap_enabled else WARN,
+                       "publishing" if self._mocap_enabled else "cut by twin/mocap_enabled",
+                       rate_hz=self._published.rate_hz(), dropped=self._dropped)
+        px4_status = status("px4", OK, px4.mode, armed=px4.armed, failsafe=px4.failsafe,
+                            setpoint_rate_hz=float(px4.setpoint_rate_hz),
+                            setpoints_received=px4.setpoints_received,
+                            odometry_received=px4.odometry_received)
+        return [physics, mocap, px4_status]
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
+        for what in (self.dxl, self.px4, self.twin):
+            try:
+                what.stop()
+            except Exception as err:  # report, keep stopping the rest
+                self.get_logger().error(f"twin shutdown: {err}")
+        link = Path(self.params.config.dxl_port_link)
+        if link.is_symlink():
+            link.unlink(missing_ok=True)
+
+
+def main(args=None) -> int:
+    return run_node("twin", TwinNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,361 @@
+"""The UAV controller node: the paper's adaptive backstepping position loop at 200 Hz, to PX4.
+
+Each tick takes the newest odometry, predicts it to now (p + v·age), takes the newest UAV
+reference, runs :class:`~aerial_manip_ros.core.uav_control.UavPositionController` (eqs. 15-19,
+22) and hands the attitude + thrust setpoint to the PX4 link (MAVLink SET_ATTITUDE_TARGET; PX4
+closes the attitude loop). Odometry is also forwarded to PX4's EKF2 (ODOMETRY, VISION).
+
+Flight states: ``idle`` (streaming a level, zero-thrust setpoint so that PX4 can enter
+OFFBOARD) → ``armed`` (service ``arm``) → ``flying`` (service ``start_mission``; publishes the
+mission start on ``mission/start``) → ``landing`` (service ``land``, or odometry older than
+``odometry_timeout_s`` in flight: PX4's AUTO.LAND takes over) → ``idle`` once PX4 reports
+disarmed; ``killed`` (service ``kill``: motors stopped at once) is final.
+
+``arm`` is refused unless the odometry is fresh, the reference valid and fresh and PX4 alive.
+Publishes ``setpoint/attitude`` (QuaternionStamped, FLU body in ENU world), ``setpoint/thrust``
+(WrenchStamped, force.z = collective thrust in N) and ``estimates`` (Float64MultiArray, labels
+in ``layout.dim[0].label``).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+from geometry_msgs.msg import QuaternionStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+from ..core.params import param, section
+from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
+from ..core.uav_control import UavControlConfig, UavPositionController
+from ..drivers.px4_link import Px4Link, Px4LinkConfig, Px4LinkError
+from .common import (
+    COMMAND_QOS,
+    ERROR,
+    LATCHED_QOS,
+    OK,
+    SENSOR_QOS,
+    WARN,
+    Diagnostics,
+    RateMeter,
+    ros_now_s,
+    ros_to_monotonic_s,
+    run_node,
+    s_to_stamp,
+    status,
+)
+from .msgs import (
+    BASE_FRAME,
+    WORLD_FRAME,
+    OdometrySample,
+    PointReference,
+    from_odometry,
+    from_point_reference,
+    quat_msg,
+)
+from .ros_params import ParamBinding
+
+
+@dataclass(frozen=True)
+class UavControllerNodeConfig:
+    rate_hz: float = param(200.0, units="Hz", min=50.0, max=500.0, read_only=True,
+                           description="position loop rate")
+    gravity_m_s2: float = param(9.81, units="m/s²", positive=True, read_only=True,
+                                description="gravity")
+    odometry_timeout_s: float = param(0.1, units="s", positive=True, max=1.0,
+                                      description="odometry older than this in flight: land")
+    arm_max_odometry_age_s: float = param(0.05, units="s", positive=True, max=1.0,
+                                          description="arming needs odometry younger than this")
+    reference_timeout_s: float = param(0.1, units="s", positive=True, max=1.0,
+                                       description="an older reference is held (zero rates)")
+    forward_mocap: bool = param(True, read_only=True,
+                                description="forward odometry to PX4's EKF2 (ODOMETRY)")
+    controller: UavControlConfig = section(UavControlConfig)
+    link: Px4LinkConfig = section(Px4LinkConfig)
+
+
+class FlightState(enum.Enum):
+    IDLE = "idle"
+    ARMED = "armed"
+    FLYING = "flying"
+    LANDING = "landing"
+    KILLED = "killed"
+
+
+ESTIMATE_LABELS = ("m_hat_kg", "Fq_hat_x_N", "Fq_hat_y_N", "Fq_hat_z_N")
+
+
+class UavControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("uav_controller")
+        self.params = ParamBinding(self, UavControllerNodeConfig, live=(
+            "controller", "odometry_timeout_s", "arm_max_odometry_age_s", "reference_timeout_s"),
+            on_change=self._reconfigure)
+        self.params.check_undeclared()
+        cfg: UavControllerNodeConfig = self.params.config
+        self.controller = UavPositionController(cfg.controller, cfg.gravity_m_s2)
+        self.link = Px4Link(cfg.link)
+        self._lock = threading.Lock()
+        self.state = FlightState.IDLE
+        self._odom: OdometrySample | None = None
+        self._ref: PointReference | None = None
+        self._held_ref: PointReference | None = None
+        self._odom_rate = RateMeter()
+        self._ticks = 0
+        self._error = ("", -math.inf)  # (what went wrong, ROS time)
+        self._dt = 1.0 / cfg.rate_hz
+
+        loop = MutuallyExclusiveCallbackGroup()
+        services = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS,
+                                 callback_group=loop)
+        self.create_subscription(MultiDOFJointTrajectory, "reference/uav", self._on_reference,
+                                 COMMAND_QOS, callback_group=loop)
+        self._att_pub = self.create_publisher(QuaternionStamped, "setpoint/attitude", 10)
+        self._thrust_pub = self.create_publisher(WrenchStamped, "setpoint/thrust", 10)
+        self._est_pub = self.create_publisher(Float64MultiArray, "estimates", 10)
+        self._start_pub = self.create_publisher(Header, "mission/start", LATCHED_QOS)
+        for name, handler in (("arm", self._srv_arm), ("start_mission", self._srv_start),
+                              ("land", self._srv_land), ("kill", self._srv_kill)):
+            self.create_service(Trigger, name, handler, callback_group=services)
+        self.link.start()
+        self.create_timer(self._dt, self._tick, callback_group=loop)
+        Diagnostics(self, self._diagnostics)
+
+    def _report(self, what: str, log: bool = False) -> None:
+        """An error for the diagnostics (shown for 5 s)."""
+        self._error = (what, ros_now_s(self))
+        if log:
+            self.get_logger().error(what)
+
+    def _reconfigure(self, cfg: UavControllerNodeConfig) -> None:
+        with self._lock:
+            self.controller.reconfigure(cfg.controller)
+
+    # -- inputs --------------------------------------------------------------------------------
+
+    def _on_odometry(self, msg: Odometry) -> None:
+        sample = from_odometry(msg)
+        if sample is None:
+            self._report("odometry with a non-finite value or a bad quaternion ignored")
+            return
+        self._odom = sample
+        self._odom_rate.tick()
+        if self.params.config.forward_mocap:
+            self.link.set_mocap_pose(sample.p_W_B, sample.quat_W_B_wxyz,
+                                     ros_to_monotonic_s(sample.stamp_s), sample.v_W_B,
+                                     sample.omega_B)
+
+    def _on_reference(self, msg: MultiDOFJointTrajectory) -> None:
+        ref = from_point_reference(msg)
+        if ref is None:
+            self._report("UAV reference with a missing or non-finite point ignored")
+            return
+        self._ref = ref
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    def _odometry_age(self, now_s: float) -> float:
+        return math.inf if self._odom is None else now_s - self._odom.stamp_s
+
+    def _reference(self, now_s: float) -> PointReference | None:
+        """The newest reference, or the last one held at rest once it is older than the
+        timeout."""
+        ref = self._ref
+        if ref is None:
+            return None
+        if now_s - ref.stamp_s <= self.params.config.reference_timeout_s:
+            self._held_ref = None
+            return ref
+        if self._held_ref is None:
+            self._held_ref = PointReference(ref.stamp_s, ref.p_W, np.zeros(3), np.zeros(3),
+                                            ref.psi)
+            self.get_logger().warning("UAV reference stale: holding its last position")
+        return self._held_ref
+
+    def _tick(self) -> None:
+        now = ros_now_s(self)
+        self._ticks += 1
+        with self._lock:
+            state = self.state
+            if state == FlightState.FLYING and \
+                    self._odometry_age(now) > self.params.config.odometry_timeout_s:
+                self._failsafe_land(f"odometry {self._odometry_age(now):.2f} s old in flight")
+                return
+            if state in (FlightState.LANDING, FlightState.KILLED):
+                if state == FlightState.LANDING and not self.link.state().armed:
+                    self.state = FlightState.IDLE
+                    self.get_logger().info("landed and disarmed: idle")
+                return
+            odom = self._odom
+            if state != FlightState.FLYING or odom is None:
+                self._send_idle(now, odom)
+                return
+            ref = self._reference(now)
+            age = max(0.0, now - odom.stamp_s)
+            p = odom.p_W_B + odom.v_W_B * age  # the newest sample predicted to now
+            euler = R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))
+            cmd = self.controller.step(self._dt, p, odom.v_W_B, euler, ref.p_W, ref.v_W,
+                                       ref.a_W, ref.psi)
+        q = R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, cmd.yaw_d))
+        if not self.link.set_attitude_setpoint(q, cmd.thrust_N,
+                                               ros_to_monotonic_s(odom.stamp_s)):
+            self._report("the link refused a non-finite setpoint; the last one holds")
+            return
+        self._publish_setpoint(now, q, cmd.thrust_N)
+
+    def _send_idle(self, now: float, odom: OdometrySample | None) -> None:
+        """Level attitude at the current yaw, zero thrust: keeps the stream up for OFFBOARD."""
+        yaw = 0.0 if odom is None else R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))[2]
+        q = R_to_quat(euler_zxy_to_R(0.0, 0.0, yaw))
+        self.link.set_attitude_setpoint(q, 0.0)
+        self._publish_setpoint(now, q, 0.0)
+
+    def _publish_setpoint(self, now: float, q: np.ndarray, thrust_N: float) -> None:
+        stamp = s_to_stamp(now)
+        att = QuaternionStamped()
+        att.header.stamp, att.header.frame_id = stamp, WORLD_FRAME
+        att.quaternion = quat_msg(q)
+        self._att_pub.publish(att)
+        wrench = WrenchStamped()
+        wrench.header.stamp, wrench.header.frame_id = stamp, BASE_FRAME
+        wrench.wrench.force.z = float(thrust_N)
+        self._thrust_pub.publish(wrench)
+        if self._ticks % 4 == 0:
+            est = self.controller.estimates()
+            values = [float(est["m_hat_kg"]), *map(float, est["Fq_hat_N"])]
+            msg = Float64MultiArray(data=values)
+            msg.layout.dim = [MultiArrayDimension(label=",".join(ESTIMATE_LABELS),
+                                                  size=len(values), stride=len(values))]
+            self._est_pub.publish(msg)
+
+    def _failsafe_land(self, reason: str) -> None:
+        """(lock held) Hand the vehicle to PX4's AUTO.LAND."""
+        self.state = FlightState.LANDING
+        self._report(f"failsafe: {reason}: landing", log=True)
+        threading.Thread(target=self._land_quietly, daemon=True).start()
+
+    def _land_quietly(self) -> None:
+        try:
+            self.link.land()
+        except Px4LinkError as err:
+            self._report(f"failsafe landing refused by PX4: {err}", log=True)
+
+    # -- services ------------------------------------------------------------------------------
+
+    def _refusal(self, now: float) -> str | None:
+        cfg = self.params.config
+        if self.state != FlightState.IDLE:
+            return f"cannot arm in state {self.state.value}"
+        if not self.link.state().link_alive:
+            return "no heartbeat from PX4"
+        age = self._odometry_age(now)
+        if age > cfg.arm_max_odometry_age_s:
+            return (f"odometry is not fresh ({age:.3f} s old, limit "
+                    f"{cfg.arm_max_odometry_age_s} s)")
+        ref = self._ref
+        if ref is None:
+            return "no UAV reference received"
+        if now - ref.stamp_s > cfg.reference_timeout_s:
+            return f"UAV reference is {now - ref.stamp_s:.3f} s old"
+        if np.linalg.norm(ref.p_W - self._odom.p_W_B) > 0.5:
+            return "UAV reference is more than 0.5 m from the vehicle"
+        return None
+
+    def _srv_arm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            refusal = self._refusal(ros_now_s(self))
+        if refusal is None:
+            try:
+                self.link.start_offboard()
+                self.link.arm()
+            except Px4LinkError as err:
+                refusal = f"PX4 refused: {err}"
+        if refusal is not None:
+            self.get_logger().error(f"arm refused: {refusal}")
+            response.success, response.message = False, refusal
+            return response
+        with self._lock:
+            self.state = FlightState.ARMED
+        response.success, response.message = True, "armed in OFFBOARD"
+        return response
+
+    def _srv_start(self, request: Trigger.Request, response: Trigger.Response
+                   ) -> Trigger.Response:
+        with self._lock:
+            if self.state != FlightState.ARMED:
+                response.success = False
+                response.message = f"start_mission needs state armed (now {self.state.value})"
+                return response
+            self.state = FlightState.FLYING
+        header = Header(stamp=self.get_clock().now().to_msg(), frame_id=WORLD_FRAME)
+        self._start_pub.publish(header)
+        response.success, response.message = True, "mission started"
+        return response
+
+    def _srv_land(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        try:
+            self.link.land()
+        except Px4LinkError as err:
+            response.success, response.message = False, f"PX4 refused: {err}"
+            return response
+        with self._lock:
+            if self.state != FlightState.KILLED:
+                self.state = FlightState.LANDING
+        response.success, response.message = True, "AUTO.LAND"
+        return response
+
+    def _srv_kill(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        with self._lock:
+            self.state = FlightState.KILLED
+        try:
+            self.link.kill()
+        except Px4LinkError as err:
+            response.success, response.message = False, f"kill not confirmed: {err}"
+            return response
+        response.success, response.message = True, "motors stopped"
+        return response
+
+    # -- diagnostics and shutdown --------------------------------------------------------------
+
+    def _diagnostics(self):
+        now = ros_now_s(self)
+        link = self.link.state()
+        ages = np.array(self.link.setpoint_ages()[-1000:])
+        age = self._odometry_age(now)
+        fresh = age <= self.params.config.odometry_timeout_s
+        level = OK if fresh else (ERROR if self.state == FlightState.FLYING else WARN)
+        error = self._error[0] if now - self._error[1] < 5.0 else ""
+        controller = status("controller", ERROR if error else level, error or self.state.value,
+                            state=self.state.value, odometry_age_s=float(age),
+                            odometry_rate_hz=self._odom_rate.rate_hz(),
+                            m_hat_kg=float(self.controller.m_hat))
+        values = {"mode": link.mode, "armed": link.armed, "setpoints_sent": link.setpoints_sent,
+                  "setpoints_rejected": link.setpoints_rejected}
+        if ages.size:
+            values["sample_age_p50_ms"] = float(1e3 * np.percentile(ages, 50))
+            values["sample_age_p99_ms"] = float(1e3 * np.percentile(ages, 99))
+        px4 = status("px4_link", OK if link.link_alive else ERROR, link.link_reason or link.mode,
+                     **values)
+        return [controller, px4]
+
+    def close(self) -> None:
+        self.link.stop()
+
+
+def main(args=None) -> int:
+    return run_node("uav_controller", UavControllerNode, args, threads=3)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
