@@ -844,7 +844,9 @@ class Xm430Bus:
         raw = to_unsigned(value, 8 * reg.size) if reg.signed else value
         fn = {1: self._ph.write1ByteTxRx, 2: self._ph.write2ByteTxRx,
               4: self._ph.write4ByteTxRx}[reg.size]
-        for _attempt in range(_ATTEMPTS):
+        for attempt in range(_ATTEMPTS):
+            if attempt:
+                self._drain()
             self._port.is_using = False
             result, error = fn(self._port, j.id, reg.address, raw)
             if result == COMM_SUCCESS:
@@ -854,13 +856,21 @@ class Xm430Bus:
     def _read(self, j: _Joint, reg: Register) -> int:
         fn = {1: self._ph.read1ByteTxRx, 2: self._ph.read2ByteTxRx,
               4: self._ph.read4ByteTxRx}[reg.size]
-        for _attempt in range(_ATTEMPTS):
+        for attempt in range(_ATTEMPTS):
+            if attempt:
+                self._drain()
             self._port.is_using = False
             data, result, error = fn(self._port, j.id, reg.address)
             if result == COMM_SUCCESS:
                 break
         self._check(j, reg, "reading", result, error)
         return to_signed(data, 8 * reg.size) if reg.signed else data
+
+    def _drain(self) -> None:
+        """Before a repeated request: let a late status packet of the failed one arrive and
+        drop it, so that it is not taken for the answer to the repeat."""
+        time.sleep(self.config.reply_timeout_ms / 1000.0)
+        self._port.clearPort()
 
     def _verify(self, j: _Joint, reg: Register, value: int) -> None:
         got = self._read(j, reg)

@@ -18,7 +18,7 @@ from pathlib import Path
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -41,6 +41,7 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """Events a late subscriber must still see (the mission start)."""
 
+REALTIME_SWITCH_INTERVAL_S = 0.0005
 OK, WARN, ERROR, STALE = 0, 1, 2, 3  # diagnostic_msgs/DiagnosticStatus levels
 
 
@@ -54,7 +55,7 @@ def resolve_config_path(name: str, key: str) -> Path:
 
             candidates.append(Path(get_package_share_directory("aerial_manip_ros")) / "config"
                               / name)
-        except (ImportError, LookupError, ValueError):
+        except (ImportError, LookupError, ValueError, OSError):
             pass
         candidates.append(Path(__file__).resolve().parents[2] / "config" / name)
     for path in candidates:
@@ -153,21 +154,31 @@ def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None,
-             threads: int = 2) -> int:
+def install_stop_signals() -> None:
+    """SIGINT (Ctrl-C) and SIGTERM (systemd, a launcher, `kill`) raise KeyboardInterrupt in the
+    main thread — also when the process was started with SIGINT ignored (a background job)."""
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
+
+
+def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, build the node, spin until Ctrl-C/SIGTERM, close it, shut down.
 
     Returns the exit status: 0 after a clean stop, 1 when it cannot start, 2 when the
     parameters are invalid.
     """
     rclpy.init(args=args)
-    # SIGTERM (systemd, a launcher, `kill`) stops the node as Ctrl-C does
-    signal.signal(signal.SIGTERM, _interrupt)
+    install_stop_signals()
+    # a thread woken for a deadline (a 200 Hz sender, the bus cycle) gets the GIL within
+    # 0.5 ms instead of Python's default 5 ms
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     node = None
     code = 0
     try:
         node = factory()
-        executor = MultiThreadedExecutor(num_threads=threads)
+        # single-threaded: the cheapest of rclpy's executors that stops on Ctrl-C (the
+        # experimental EventsExecutor does not); nodes run their own loops in threads
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except ConfigError as err:

@@ -9,10 +9,10 @@ older than ``ee_reference.timeout_s``). Before the mission starts the end-effect
 the point where the end-effector was when the state first arrived.
 
 Outputs at ``rate_hz``: ``reference/uav`` (MultiDOFJointTrajectory: p_W_Bd, ψ_d and rates),
-``reference/arm`` (JointTrajectory: η_d, η̇_d, η̈_d) and ``reference/ee_desired``
-(PointStamped, the end-effector reference in use); ``markers`` (visualization_msgs/MarkerArray:
-obstacles as spheres of radius R and r, the end-effector path, the UAV reference path) at
-``marker_rate_hz``.
+``reference/arm`` (JointTrajectory: η_d, η̇_d, η̈_d) and, at half that rate,
+``reference/ee_desired`` (PointStamped, the end-effector reference in use); ``markers``
+(visualization_msgs/MarkerArray: obstacles as spheres of radius R and r, the end-effector
+path, the UAV reference path) at ``marker_rate_hz``.
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ class EeReferenceConfig:
 
 @dataclass(frozen=True)
 class ReferenceNodeConfig:
-    rate_hz: float = param(200.0, units="Hz", min=50.0, max=500.0, read_only=True,
+    rate_hz: float = param(100.0, units="Hz", min=50.0, max=500.0, read_only=True,
                            description="NSB step rate")
     marker_rate_hz: float = param(10.0, units="Hz", positive=True, max=50.0, read_only=True,
                                   description="RViz markers rate")
@@ -135,6 +135,7 @@ class ReferenceNode(Node):
         self._dt = 1.0 / cfg.rate_hz
         self._rate = RateMeter()
         self._uav_path: collections.deque = collections.deque(maxlen=600)
+        self._ee_path: Marker | None = None
         self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joints, SENSOR_QOS)
         self.create_subscription(Header, "mission/start", self._on_start, LATCHED_QOS)
@@ -208,11 +209,12 @@ class ReferenceNode(Node):
             "base_link"))
         self._arm_pub.publish(joint_reference_msg(JointReference(
             now, self.names, ref.eta_d, ref.eta_dot_d, ref.eta_ddot_d)))
-        ee = PointStamped()
-        ee.header.stamp, ee.header.frame_id = s_to_stamp(now), WORLD_FRAME
-        ee.point = Point(x=float(p_ed[0]), y=float(p_ed[1]), z=float(p_ed[2]))
-        self._ee_pub.publish(ee)
         self._rate.tick()
+        if self._rate.count % 2 == 0:  # a log topic: half rate is plenty
+            ee = PointStamped()
+            ee.header.stamp, ee.header.frame_id = s_to_stamp(now), WORLD_FRAME
+            ee.point = Point(x=float(p_ed[0]), y=float(p_ed[1]), z=float(p_ed[2]))
+            self._ee_pub.publish(ee)
         if self._rate.count % 20 == 0:
             self._uav_path.append(Point(x=float(ref.p_W_Bd[0]), y=float(ref.p_W_Bd[1]),
                                         z=float(ref.p_W_Bd[2])))
@@ -236,9 +238,12 @@ class ReferenceNode(Node):
                 m.scale.x = m.scale.y = m.scale.z = 2.0 * radius
                 markers.append(m)
         if self.mission is not None:
-            t = np.arange(0.0, self.mission.duration_s, 0.1)
-            markers.append(self._line("ee_path", [self.mission.sample(ti)[0] for ti in t],
-                                      ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0), stamp))
+            if self._ee_path is None:  # computed once: the mission does not change
+                t = np.arange(0.0, self.mission.duration_s, 0.1)
+                self._ee_path = self._line("ee_path", [self.mission.sample(ti)[0] for ti in t],
+                                           ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0), stamp)
+            self._ee_path.header.stamp = stamp
+            markers.append(self._ee_path)
         if self._uav_path:
             m = self._line("uav_reference_path", [], ColorRGBA(r=0.1, g=0.8, b=0.2, a=1.0), stamp)
             m.points = list(self._uav_path)

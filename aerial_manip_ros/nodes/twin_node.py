@@ -87,7 +87,7 @@ _SERVOS = (TwinServoConfig(1, 0, 2048, 1), TwinServoConfig(2, 1, 2048, 1),
 
 @dataclass(frozen=True)
 class TwinNodeConfig:
-    physics_hz: float = param(1000.0, units="Hz", min=500.0, read_only=True,
+    physics_hz: float = param(1000.0, units="Hz", min=250.0, read_only=True,
                               description="MuJoCo step rate")
     truth_rate_hz: float = param(50.0, units="Hz", positive=True, read_only=True,
                                  description="rate of twin/odom_truth and twin/ee_truth")
@@ -149,7 +149,6 @@ class TwinNode(Node):
         self._stop = threading.Event()
         self._published = RateMeter()
         self._dropped = 0
-        self._wall_minus_sim: float | None = None
 
         self.twin.start()
         self.px4.start()
@@ -175,15 +174,6 @@ class TwinNode(Node):
         plant.set_joint_torques(cfg.stand_kp * (self._stand_eta - state.eta_rad)
                                 - cfg.stand_kd * state.eta_dot_rad_s)
 
-    def _wall_time(self, t_sim_s: float) -> float:
-        """The ROS time of simulated time ``t_sim_s`` (the twin runs in real time)."""
-        now = time.time()
-        offset = now - t_sim_s
-        if self._wall_minus_sim is None or offset < self._wall_minus_sim - 0.05 or \
-                offset > self._wall_minus_sim + 0.05:
-            self._wall_minus_sim = offset  # start, or the physics thread resynchronized
-        return t_sim_s + self._wall_minus_sim
-
     def _capture(self, t_s: float, plant: TwinPlant) -> None:
         cfg = self.params.config.mocap
         if not self._mocap_enabled or self._rng.random() < cfg.dropout_probability:
@@ -193,7 +183,7 @@ class TwinNode(Node):
         p = state.p_W_B + self._rng.normal(0.0, cfg.position_noise_m, 3)
         dq = small_rotation_quat(self._rng.normal(0.0, cfg.attitude_noise_rad, 3))
         q = quat_normalize(quat_multiply(state.quat_W_B_wxyz, dq))
-        stamp = self._wall_time(t_s)
+        stamp = time.time()  # captured now: the physics thread is where the vehicle is
         msg = PoseStamped()
         msg.header.stamp = s_to_stamp(stamp)
         msg.header.frame_id = cfg.frame_id
@@ -203,7 +193,7 @@ class TwinNode(Node):
 
     def _capture_truth(self, t_s: float, plant: TwinPlant) -> None:
         state = self.twin.snapshot()
-        stamp = self._wall_time(t_s)
+        stamp = time.time()
         odom = odometry_msg(OdometrySample(stamp, state.p_W_B, state.quat_W_B_wxyz,
                                            state.v_W_B, state.omega_B, np.zeros((6, 6)),
                                            np.zeros((6, 6))), WORLD_FRAME, BASE_FRAME)

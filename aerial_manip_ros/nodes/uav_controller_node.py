@@ -12,9 +12,11 @@ mission start on ``mission/start``) → ``landing`` (service ``land``, or odomet
 disarmed; ``killed`` (service ``kill``: motors stopped at once) is final.
 
 ``arm`` is refused unless the odometry is fresh, the reference valid and fresh and PX4 alive.
-Publishes ``setpoint/attitude`` (QuaternionStamped, FLU body in ENU world), ``setpoint/thrust``
-(WrenchStamped, force.z = collective thrust in N) and ``estimates`` (Float64MultiArray, labels
-in ``layout.dim[0].label``).
+Publishes, every ``log_every_n_ticks`` ticks, the setpoint it sent: ``setpoint/attitude``
+(QuaternionStamped, FLU body in ENU world) and ``setpoint/thrust`` (WrenchStamped, force.z =
+collective thrust in N); and ``estimates`` (Float64MultiArray, labels in
+``layout.dim[0].label``) at a fifth of that rate. (On a small ground station every message a
+Python node handles costs; the link itself sends every setpoint at ``rate_hz``.)
 """
 
 from __future__ import annotations
@@ -22,12 +24,13 @@ from __future__ import annotations
 import enum
 import math
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from std_srvs.srv import Trigger
@@ -37,6 +40,7 @@ from ..core.params import param, section
 from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
 from ..core.uav_control import UavControlConfig, UavPositionController
 from ..drivers.px4_link import Px4Link, Px4LinkConfig, Px4LinkError
+from ..drivers.timing import next_deadline
 from .common import (
     COMMAND_QOS,
     ERROR,
@@ -76,6 +80,9 @@ class UavControllerNodeConfig:
                                           description="arming needs odometry younger than this")
     reference_timeout_s: float = param(0.1, units="s", positive=True, max=1.0,
                                        description="an older reference is held (zero rates)")
+    log_every_n_ticks: int = param(4, min=1, max=100,
+                                   description="publish setpoint/* every n-th tick (4: 50 Hz) "
+                                               "and estimates every 5n-th")
     forward_mocap: bool = param(True, read_only=True,
                                 description="forward odometry to PX4's EKF2 (ODOMETRY)")
     controller: UavControlConfig = section(UavControlConfig)
@@ -110,25 +117,50 @@ class UavControllerNode(Node):
         self._held_ref: PointReference | None = None
         self._odom_rate = RateMeter()
         self._ticks = 0
+        self._late_ticks = 0
         self._error = ("", -math.inf)  # (what went wrong, ROS time)
         self._dt = 1.0 / cfg.rate_hz
 
-        loop = MutuallyExclusiveCallbackGroup()
-        services = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS,
-                                 callback_group=loop)
+        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS)
         self.create_subscription(MultiDOFJointTrajectory, "reference/uav", self._on_reference,
-                                 COMMAND_QOS, callback_group=loop)
+                                 COMMAND_QOS)
         self._att_pub = self.create_publisher(QuaternionStamped, "setpoint/attitude", 10)
         self._thrust_pub = self.create_publisher(WrenchStamped, "setpoint/thrust", 10)
         self._est_pub = self.create_publisher(Float64MultiArray, "estimates", 10)
         self._start_pub = self.create_publisher(Header, "mission/start", LATCHED_QOS)
+        # the services block (the offboard hand-shake takes seconds): they live on a node of
+        # their own, in a thread of their own, so odometry keeps flowing meanwhile
+        self._commands = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),
+                              start_parameter_services=False)
         for name, handler in (("arm", self._srv_arm), ("start_mission", self._srv_start),
                               ("land", self._srv_land), ("kill", self._srv_kill)):
-            self.create_service(Trigger, name, handler, callback_group=services)
+            self._commands.create_service(Trigger, name, handler)
+        self._commands_executor = SingleThreadedExecutor()
+        self._commands_executor.add_node(self._commands)
+        threading.Thread(target=self._spin_commands, name="uav_commands", daemon=True).start()
         self.link.start()
-        self.create_timer(self._dt, self._tick, callback_group=loop)
+        self._stop = threading.Event()
+        self._loop = threading.Thread(target=self._run, name="uav_control", daemon=True)
+        self._loop.start()
         Diagnostics(self, self._diagnostics)
+
+    def _spin_commands(self) -> None:
+        try:
+            self._commands_executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+
+    def _run(self) -> None:
+        """The position loop on absolute deadlines (a late tick is caught up, never doubled)."""
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self._tick()
+            except Exception as err:  # keep the loop alive: the link fails safe meanwhile
+                self._report(f"control step failed: {err!r}", log=True)
+            deadline, skipped = next_deadline(deadline, self._dt, time.monotonic())
+            self._late_ticks += skipped
+            self._stop.wait(max(0.0, deadline - time.monotonic()))
 
     def _report(self, what: str, log: bool = False) -> None:
         """An error for the diagnostics (shown for 5 s)."""
@@ -220,6 +252,9 @@ class UavControllerNode(Node):
         self._publish_setpoint(now, q, 0.0)
 
     def _publish_setpoint(self, now: float, q: np.ndarray, thrust_N: float) -> None:
+        every = self.params.config.log_every_n_ticks
+        if self._ticks % every:
+            return
         stamp = s_to_stamp(now)
         att = QuaternionStamped()
         att.header.stamp, att.header.frame_id = stamp, WORLD_FRAME
@@ -229,7 +264,7 @@ class UavControllerNode(Node):
         wrench.header.stamp, wrench.header.frame_id = stamp, BASE_FRAME
         wrench.wrench.force.z = float(thrust_N)
         self._thrust_pub.publish(wrench)
-        if self._ticks % 4 == 0:
+        if self._ticks % (5 * every) == 0:
             est = self.controller.estimates()
             values = [float(est["m_hat_kg"]), *map(float, est["Fq_hat_N"])]
             msg = Float64MultiArray(data=values)
@@ -341,6 +376,7 @@ class UavControllerNode(Node):
                             odometry_rate_hz=self._odom_rate.rate_hz(),
                             m_hat_kg=float(self.controller.m_hat))
         values = {"mode": link.mode, "armed": link.armed, "setpoints_sent": link.setpoints_sent,
+                  "loop_late_ticks": self._late_ticks,
                   "setpoints_rejected": link.setpoints_rejected}
         if ages.size:
             values["sample_age_p50_ms"] = float(1e3 * np.percentile(ages, 50))
@@ -350,11 +386,15 @@ class UavControllerNode(Node):
         return [controller, px4]
 
     def close(self) -> None:
+        self._stop.set()
+        self._loop.join(2.0)
+        self._commands_executor.shutdown(timeout_sec=2.0)
+        self._commands.destroy_node()
         self.link.stop()
 
 
 def main(args=None) -> int:
-    return run_node("uav_controller", UavControllerNode, args, threads=3)
+    return run_node("uav_controller", UavControllerNode, args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,202 @@
+"""Start the whole graph as separate processes, as a launch file would, without ``launch``.
+
+:class:`Graph` starts each node (``python -m aerial_manip_ros.nodes.<node>``, the module behind
+each console script) with ``--ros-args --params-file`` for every parameter file, a namespace,
+and its output in ``<out>/logs/<node>.log``; :meth:`Graph.stop` sends SIGINT (Ctrl-C, the clean
+shutdown of every node), then SIGTERM, then SIGKILL to any process still running.
+
+A parameter file with a ``twin`` section brings the twin up first; such a graph is local, so the
+MAVLink port and the bus pseudo-terminal are moved to a free loopback port and a path in the run
+directory, and two twin graphs can run side by side.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from ..core.errors import ConfigError
+from .ros_params import ParamBinding
+
+NODES = ("twin", "mocap", "arm_controller", "reference", "uav_controller")
+"""Start order: the hardware (or its twin) first, the consumers of its streams after."""
+
+
+def node_sections(params: dict, node: str, namespace: str = "") -> dict:
+    """The ``ros__parameters`` of ``node`` in a parameter file's mapping (``/**``, ``/**/node``,
+    ``node`` and ``/<ns>/node`` sections, merged in that order)."""
+    fq = f"{namespace.rstrip('/')}/{node}" if namespace else f"/{node}"
+    merged: dict = {}
+    for key in ("/**", f"/**/{node}", node, f"/{node}", fq):
+        section = params.get(key)
+        if isinstance(section, dict):
+            merged = _merge(merged, section.get("ros__parameters") or {})
+    return merged
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for k, v in tree.items():
+        name = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict):
+            out.update(flatten(v, name))
+        else:
+            out[name] = v
+    return out
+
+
+def read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError("<file>", str(path), f"cannot read: {err.strerror}") from None
+    except yaml.YAMLError as err:
+        raise ConfigError("<file>", str(path), f"not valid YAML: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError("<file>", str(path), "expected a ROS parameter file (a mapping)")
+    return data
+
+
+def node_config(cls: type, node: str, files: list[Path], namespace: str = "") -> Any:
+    """The configuration ``node`` would start with from ``files``, validated by the same
+    binding (needs an initialized rclpy context)."""
+    values: dict = {}
+    for path in files:
+        values = _merge(values, node_sections(read_yaml(path), node, namespace))
+    overrides = [Parameter(k, value=v) for k, v in flatten(values).items()]
+    probe = Node(f"{node}_config_probe", parameter_overrides=overrides,
+                 start_parameter_services=False)
+    try:
+        binding = ParamBinding(probe, cls)
+        return binding.config
+    finally:
+        probe.destroy_node()
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Graph:
+    """The graph's processes; ``files``: ROS parameter files, later ones override earlier."""
+
+    files: list[Path]
+    out: Path
+    namespace: str = ""
+    nodes: tuple[str, ...] | None = None  # default: every node with a section, in start order
+    processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+    run_files: list[Path] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.files = [Path(f).resolve() for f in self.files]
+        merged: dict = {}
+        for path in self.files:
+            merged = _merge(merged, read_yaml(path))
+        self.has_twin = bool(node_sections(merged, "twin", self.namespace))
+        if self.nodes is None:
+            self.nodes = tuple(n for n in NODES if n != "twin" or self.has_twin)
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "logs").mkdir(exist_ok=True)
+        self.run_files = list(self.files)
+        if self.has_twin:
+            self.run_files.append(self._local_wiring())
+
+    def _local_wiring(self) -> Path:
+        """A parameter file that puts the twin's MAVLink and bus on private local endpoints."""
+        port = free_udp_port()
+        pty = str(self.out.resolve() / "ttyDXL")
+        wiring = {
+            "/**/twin": {"ros__parameters": {"dxl_port_link": pty,
+                                             "px4": {"url": f"udpout:127.0.0.1:{port}"}}},
+            "/**/uav_controller": {"ros__parameters": {"link": {
+                "url": f"udpin:127.0.0.1:{port}"}}},
+            "/**/arm_controller": {"ros__parameters": {"bus": {"port": pty}}},
+        }
+        path = self.out / "local_wiring.yaml"
+        path.write_text("# written by the bring-up: this run's private loopback endpoints\n"
+                        + yaml.safe_dump(wiring, sort_keys=False))
+        return path
+
+    def command(self, node: str, extra_files: list[Path] = ()) -> list[str]:
+        args = [sys.executable, "-m", f"aerial_manip_ros.nodes.{node}_node", "--ros-args"]
+        for path in [*self.run_files, *extra_files]:
+            args += ["--params-file", str(path)]
+        if self.namespace:
+            args += ["-r", f"__ns:={self.namespace}"]
+        return args
+
+    def start_node(self, node: str, extra_files: list[Path] = (), name: str | None = None
+                   ) -> subprocess.Popen:
+        env = dict(os.environ)
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        env["PYTHONUNBUFFERED"] = "1"
+        log = open(self.out / "logs" / f"{name or node}.log", "wb")  # noqa: SIM115 (the child's)
+        process = subprocess.Popen(self.command(node, extra_files), stdout=log,
+                                   stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        log.close()
+        self.processes[name or node] = process
+        return process
+
+    def start(self) -> None:
+        for node in self.nodes:
+            self.start_node(node)
+            if node == "twin":
+                self._wait_for_port()
+
+    def _wait_for_port(self, timeout_s: float = 30.0) -> None:
+        pty = self.out / "ttyDXL"
+        deadline = time.monotonic() + timeout_s
+        while not pty.exists():
+            self.check("twin")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the twin did not come up within {timeout_s} s "
+                                   f"(see {self.out / 'logs' / 'twin.log'})")
+            time.sleep(0.1)
+
+    def check(self, *names: str) -> None:
+        """Raise if a process has exited."""
+        for name in names or tuple(self.processes):
+            code = self.processes[name].poll()
+            if code is not None:
+                log = (self.out / "logs" / f"{name}.log").read_text(errors="replace")[-2000:]
+                raise RuntimeError(f"node {name} exited with status {code}:\n{log}")
+
+    def alive(self) -> dict[str, bool]:
+        return {name: p.poll() is None for name, p in self.processes.items()}
+
+    def stop(self, timeout_s: float = 15.0) -> dict[str, int]:
+        """Ctrl-C every node (consumers first), wait, escalate; the exit statuses."""
+        for name in reversed(list(self.processes)):
+            process = self.processes[name]
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for process in self.processes.values():
+                try:
+                    process.wait(max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    process.send_signal(sig)
+            deadline = time.monotonic() + 5.0
+        return {name: p.wait() for name, p in self.processes.items()}

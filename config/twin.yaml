@@ -1,0 +1,92 @@
+# The rig's nodes against the MuJoCo twin on this machine: the paper's Example 2 (Section IV-B,
+# obstacle avoidance with k_sub = 1) with the Section IV gains. Everything stays on loopback.
+# ROS parameter file: one section per node; `/**/` lets the graph run under any namespace.
+# Lists of entries (obstacles, joints, servos) use `names:` plus one mapping per entry.
+
+/**/twin:
+  ros__parameters:
+    physics_hz: 500.0           # 2 ms steps: half the CPU of 1 kHz, next to five other nodes
+    dxl_port_link: /tmp/aerial_manip_ros/ttyDXL   # the arm bus pty, as /dev/ttyACM0 on the rig
+    plant:
+      start_position_m: [0.0, 0.0, 0.0]
+      start_yaw_rad: 0.0
+      initial_eta_rad: [0.0, 0.5, 1.0]
+      on_ground: true
+    mocap:                      # OptiTrack-like: 120 Hz, σ = 1 mm and 0.5°, 4 ms latency
+      rate_hz: 120.0
+      position_noise_m: 0.001
+      attitude_noise_rad: 0.0087
+      latency_s: 0.004
+      dropout_probability: 0.0
+    px4:
+      url: udpout:127.0.0.1:14550
+    dxl:
+      physics_loop_hz: 500.0
+    servos:
+      names: [joint1, joint2, joint3]
+      joint1: {servo_id: 1, joint: 0, zero_offset_ticks: 2048, direction: 1}
+      joint2: {servo_id: 2, joint: 1, zero_offset_ticks: 2048, direction: 1}
+      joint3: {servo_id: 3, joint: 2, zero_offset_ticks: 2048, direction: 1}
+
+/**/mocap:
+  ros__parameters:
+    filter:
+      transform: {frame: enu}
+      position_std_m: 0.001
+      attitude_std_rad: 0.0087
+      accel_noise_m_s2_rtHz: 1.0
+      angular_accel_noise_rad_s2_rtHz: 20.0
+      gate_m: 0.2
+      stale_after_s: 0.1
+
+/**/reference:
+  ros__parameters:
+    rate_hz: 100.0
+    ee_reference:
+      source: scenario
+      scenario_file: scenarios/example2_oa.yaml
+      case: with_oa
+    nsb:
+      lambda_task: [1.0, 1.0, 1.0]
+      subtasks:
+        obstacle_avoidance:
+          gain: 1.0
+          obstacles:
+            names: [post]
+            post: {center_m: [0.5, 0.0, 1.5], activation_distance_m: 0.9, safety_distance_m: 0.6}
+
+/**/uav_controller:
+  ros__parameters:
+    rate_hz: 200.0
+    # the rig's 0.1 s / 0.05 s, relaxed: this shared machine stalls processes for 100 ms and more
+    odometry_timeout_s: 0.3
+    arm_max_odometry_age_s: 0.15
+    reference_timeout_s: 0.3
+    controller:                 # Section IV: k1 = k2 = 1, γ_m = 1, γ_Fq = 0.001, m̂(0) = 3.1
+      k1: [1.0, 1.0, 1.0]
+      k2: [1.0, 1.0, 1.0]
+      gamma_m: 1.0
+      gamma_Fq: [0.001, 0.001, 0.0]
+      m_hat0_kg: 3.1
+    link:
+      url: udpin:127.0.0.1:14550
+
+/**/arm_controller:
+  ros__parameters:
+    rate_hz: 100.0
+    reference_timeout_s: 0.3
+    controller:                 # stiffer than Section IV's k9 = k10 = 1 (see doc/derivation.md)
+      k9: [4.0, 3.0, 3.0]
+      k10: [4.0, 3.0, 3.0]
+      gamma_N: 20.0
+      gamma_I_eta: 1.0
+    bus:
+      port: /tmp/aerial_manip_ros/ttyDXL
+      baud: 1000000
+      bus_watchdog_ms: 500      # the rig uses 100; this shared machine stalls processes longer
+      reply_timeout_ms: 20.0    # the rig uses 5; the twin runs on a shared, noisy machine
+      joints:
+        names: [joint1, joint2, joint3]
+        joint1: {servo_id: 1, limits_rad: [-3.1416, 3.1416], zero_offset_ticks: 2048, direction: 1}
+        joint2: {servo_id: 2, limits_rad: [-0.7, 2.2], zero_offset_ticks: 2048, direction: 1}
+        joint3: {servo_id: 3, limits_rad: [-2.2, 2.2], zero_offset_ticks: 2048, direction: 1}
