@@ -1,5 +1,6 @@
-# Developer entry points. `make demo` flies the paper's examples in the twin; `make test` runs
-# every test layer (`make test-fast` skips the slow ones). `make` alone builds .venv.
+# Developer entry points. `make demo` flies the paper's Example 2 with the ROS graph against the
+# twin in real time, then both examples in lockstep; `make test` runs every test layer
+# (`make test-fast` skips the slow ones). `make` alone builds .venv.
 
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -36,14 +37,17 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	ln -sfn $(CURDIR)/package.xml $(CURDIR)/config $(CURDIR)/launch $(SHARE)/
 	cd / && $(abspath $(PY)) -c '$(INSTALL_CHECK)'
 	test -x $(VENV)/bin/aerial-manip-sim
+	test -x $(VENV)/bin/aerial-manip-bringup
 	touch $@
 
 demo: $(STAMP)
+	@echo "== Example 2 flown by the ROS graph (five node processes) against the twin"
+	$(VENV)/bin/aerial-manip-bringup --fly --out $(RESULTS)/graph_example2
 	@for scenario in $(SCENARIOS); do \
-		echo "== $$scenario"; \
+		echo "== $$scenario in lockstep (no ROS)"; \
 		$(VENV)/bin/aerial-manip-sim $$scenario --out $(RESULTS) || exit 1; \
 	done
-	@echo "Results: $(RESULTS)/<scenario name>/ with metrics.json and PNG figures:"
+	@echo "Results: $(RESULTS)/<run>/ with metrics.json and PNG figures:"
 	@ls -d $(RESULTS)/*/
 
 test: $(STAMP)
@@ -57,6 +61,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_lockstep.py
 	$(PY) bench/bench_px4_link.py
 	$(PY) bench/bench_xm430_cycle.py
+	$(PY) bench/bench_graph.py
 
 colcon-check: $(STAMP)
 	VENV=$(abspath $(VENV)) bash .ci/colcon_check.sh

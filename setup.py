@@ -25,8 +25,15 @@ setup(
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
+        # setup.cfg puts them in lib/aerial_manip_ros/, where `ros2 run` and launch_ros look.
         'console_scripts': [
             'aerial-manip-sim = aerial_manip_ros.twin.cli:main',
+            'aerial-manip-bringup = aerial_manip_ros.nodes.bringup:main',
+            'mocap = aerial_manip_ros.nodes.mocap_node:main',
+            'reference = aerial_manip_ros.nodes.reference_node:main',
+            'uav_controller = aerial_manip_ros.nodes.uav_controller_node:main',
+            'arm_controller = aerial_manip_ros.nodes.arm_controller_node:main',
+            'twin = aerial_manip_ros.nodes.twin_node:main',
         ],
     },
 )

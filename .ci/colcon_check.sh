@@ -28,8 +28,19 @@ expect_file() {
 }
 expect_file "$prefix/share/ament_index/resource_index/packages/$pkg"
 expect_file "$prefix/share/$pkg/package.xml"
-expect_file "$prefix/lib/$pkg/aerial-manip-sim"
-[[ -x $prefix/lib/$pkg/aerial-manip-sim ]] || { echo "NOT EXECUTABLE: aerial-manip-sim" >&2; failures=1; }
+# The console scripts, where `ros2 run` and launch_ros look for them (setup.cfg: install_scripts).
+scripts=(aerial-manip-sim aerial-manip-bringup mocap reference uav_controller arm_controller twin)
+for script in "${scripts[@]}"; do
+  expect_file "$prefix/lib/$pkg/$script"
+  [[ ! -f $prefix/lib/$pkg/$script || -x $prefix/lib/$pkg/$script ]] \
+    || { echo "NOT EXECUTABLE: $script" >&2; failures=1; }
+done
+# What `ros2 launch aerial_manip_ros <file>` and the launch files read, named even if the glob
+# below would miss them (a file deleted from the tree).
+for f in config/twin.yaml config/rig.yaml config/scenarios/example2_oa.yaml \
+    launch/twin.launch.py launch/rig.launch.py; do
+  expect_file "$prefix/share/$pkg/$f"
+done
 # Every data file that setup.py and package_data declare must land in the install tree.
 shopt -s nullglob
 for f in "$repo"/config/*.yaml "$repo"/config/scenarios/*.yaml "$repo"/launch/*.py; do
@@ -47,8 +58,10 @@ done
   set +u  # colcon's setup scripts read unset variables
   # shellcheck disable=SC1091
   source "$ws/install/setup.bash"
-  "$venv/bin/python" - "$prefix" <<'EOF'
+  "$venv/bin/python" - "$prefix" "${scripts[@]}" <<'EOF'
+import importlib
 import sys
+from importlib.metadata import distribution
 from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
@@ -56,11 +69,29 @@ from ament_index_python.packages import get_package_share_directory
 prefix = Path(sys.argv[1])
 share = Path(get_package_share_directory('aerial_manip_ros'))
 assert share == prefix / 'share' / 'aerial_manip_ros', share
-import aerial_manip_ros.twin.cli as cli  # noqa: E402  the console script's target
-
-assert Path(cli.__file__).is_relative_to(prefix), cli.__file__
-assert callable(cli.main)
-print(f'ok: share directory and aerial-manip-sim target resolve into {prefix}')
+# every console script's target, from the installed metadata, imports from this install tree
+targets = {ep.name: ep.value for ep in distribution('aerial_manip_ros').entry_points
+           if ep.group == 'console_scripts'}
+assert set(targets) == set(sys.argv[2:]), sorted(targets)
+for name, target in sorted(targets.items()):
+    module_name, _, function = target.partition(':')
+    module = importlib.import_module(module_name)
+    assert Path(module.__file__).is_relative_to(prefix), (name, module.__file__)
+    assert callable(getattr(module, function)), target
+print(f'ok: share directory and the targets of {len(targets)} console scripts resolve '
+      f'into {prefix}')
 EOF
+  # `ros2 run aerial_manip_ros mocap --ros-args ...` runs this script: it must reach the node,
+  # which refuses a parameter it does not declare (exit status 2) before touching anything.
+  status=0
+  out=$(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST timeout 60 "$prefix/lib/$pkg/mocap" \
+    --ros-args -p filter.gate_mm:=0.2 2>&1) || status=$?
+  if [[ $status == 2 && $out == *"invalid parameter"*"filter.gate_mm"* ]]; then
+    echo "ok: lib/$pkg/mocap starts the node (an undeclared parameter: exit status 2)"
+  else
+    echo "FAILED: lib/$pkg/mocap --ros-args -p filter.gate_mm:=0.2: status $status" >&2
+    echo "$out" >&2
+    exit 1
+  fi
 )
 echo "colcon_check: passed"

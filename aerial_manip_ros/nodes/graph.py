@@ -86,6 +86,7 @@ def node_config(cls: type, node: str, files: list[Path], namespace: str = "") ->
                  start_parameter_services=False)
     try:
         binding = ParamBinding(probe, cls)
+        binding.check_undeclared()
         return binding.config
     finally:
         probe.destroy_node()
@@ -138,12 +139,16 @@ class Graph:
                         + yaml.safe_dump(wiring, sort_keys=False))
         return path
 
-    def command(self, node: str, extra_files: list[Path] = ()) -> list[str]:
+    def command(self, node: str, extra_files: list[Path] = (), name: str | None = None
+                ) -> list[str]:
+        """The command line of ``node`` (renamed to ``name`` if given)."""
         args = [sys.executable, "-m", f"aerial_manip_ros.nodes.{node}_node", "--ros-args"]
         for path in [*self.run_files, *extra_files]:
             args += ["--params-file", str(path)]
         if self.namespace:
             args += ["-r", f"__ns:={self.namespace}"]
+        if name is not None:
+            args += ["-r", f"__node:={name}"]
         return args
 
     def start_node(self, node: str, extra_files: list[Path] = (), name: str | None = None
@@ -152,7 +157,7 @@ class Graph:
         env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         env["PYTHONUNBUFFERED"] = "1"
         log = open(self.out / "logs" / f"{name or node}.log", "wb")  # noqa: SIM115 (the child's)
-        process = subprocess.Popen(self.command(node, extra_files), stdout=log,
+        process = subprocess.Popen(self.command(node, extra_files, name), stdout=log,
                                    stderr=subprocess.STDOUT, env=env, start_new_session=True)
         log.close()
         self.processes[name or node] = process

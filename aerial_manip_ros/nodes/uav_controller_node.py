@@ -130,8 +130,9 @@ class UavControllerNode(Node):
         self._start_pub = self.create_publisher(Header, "mission/start", LATCHED_QOS)
         # the services block (the offboard hand-shake takes seconds): they live on a node of
         # their own, in a thread of their own, so odometry keeps flowing meanwhile
+        # (not renamed by a `__node:=` remap meant for this node: no global arguments)
         self._commands = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),
-                              start_parameter_services=False)
+                              start_parameter_services=False, use_global_arguments=False)
         for name, handler in (("arm", self._srv_arm), ("start_mission", self._srv_start),
                               ("land", self._srv_land), ("kill", self._srv_kill)):
             self._commands.create_service(Trigger, name, handler)
@@ -366,7 +367,7 @@ class UavControllerNode(Node):
     def _diagnostics(self):
         now = ros_now_s(self)
         link = self.link.state()
-        ages = np.array(self.link.setpoint_ages()[-1000:])
+        ages = np.array(self.link.setpoint_ages())  # every setpoint computed from a sample
         age = self._odometry_age(now)
         fresh = age <= self.params.config.odometry_timeout_s
         level = OK if fresh else (ERROR if self.state == FlightState.FLYING else WARN)

@@ -45,3 +45,10 @@ def spin_until(nodes, predicate: Callable[[], bool], timeout_s: float = 5.0) -> 
     finally:
         for node in nodes:
             executor.remove_node(node)
+
+
+@pytest.fixture
+def spin() -> Callable[..., bool]:
+    """:func:`spin_until` as a fixture: test modules cannot import it by name (every test
+    directory's ``conftest`` module is called ``conftest``)."""
+    return spin_until

@@ -1,0 +1,85 @@
+# The real rig: the ground station's nodes flying the hexarotor (PX4 on a Pixhawk 4) and its
+# 3-DOF arm (XM430 servos on an OpenCR) under OptiTrack, with the gains of the paper's
+# Section V (experiments) and the obstacle of Example 2. No twin section: the hardware is real.
+# ROS parameter file: one section per node; `/**/` lets the graph run under any namespace.
+# Lists of entries (obstacles, joints) use `names:` plus one mapping per entry.
+# Every key here is a declared parameter of its node (test/test_launch_and_config.py checks it);
+# keys left out take the defaults listed in doc/parameters.md.
+
+# Motion capture: OptiTrack Motive streaming VRPN, received by vrpn_mocap
+# (geometry_msgs/PoseStamped on /vrpn_mocap/<rigid body>/pose, remapped to mocap/pose by
+# launch/rig.launch.py), filtered into odometry in the world frame (ENU) and body frame (FLU).
+/**/mocap:
+  ros__parameters:
+    filter:
+      # Motive's default streaming "Up Axis: Y"; the rigid body was created with the vehicle
+      # level and its nose along Motive +x (see aerial_manip_ros/core/mocap_filter.py)
+      transform: {frame: motive_y_up, yaw_offset_rad: 0.0, offset_m: [0.0, 0.0, 0.0]}
+      position_std_m: 0.001     # OptiTrack: about 1 mm and 0.5° on a calibrated volume
+      attitude_std_rad: 0.0087
+      accel_noise_m_s2_rtHz: 1.0
+      angular_accel_noise_rad_s2_rtHz: 20.0
+      gate_m: 0.2
+      stale_after_s: 0.1
+
+# NSB reference generator (eq. 10): the end-effector mission of Example 2 (take-off, C path)
+# with obstacle avoidance, into the UAV and arm references.
+/**/reference:
+  ros__parameters:
+    rate_hz: 100.0
+    ee_reference:               # the mission of config/scenarios/example2_oa.yaml, case with_oa
+      source: scenario
+      scenario_file: scenarios/example2_oa.yaml
+      case: with_oa
+    nsb:
+      lambda_task: [0.05, 0.05, 0.1]  # Section V: λ = diag{0.05, 0.05, 0.1}
+      subtasks:
+        obstacle_avoidance:     # Example 2: k_sub = 1, obstacle at [0.5, 0, 1.5], R = 0.9, r = 0.6
+          gain: 1.0
+          obstacles:
+            names: [post]
+            post: {center_m: [0.5, 0.0, 1.5], activation_distance_m: 0.9, safety_distance_m: 0.6}
+
+# UAV position loop (eqs. 15-19, 22) at 200 Hz, attitude + thrust setpoints to PX4 over MAVLink.
+/**/uav_controller:
+  ros__parameters:
+    rate_hz: 200.0
+    odometry_timeout_s: 0.1     # odometry older than this in flight: PX4 AUTO.LAND
+    arm_max_odometry_age_s: 0.05
+    reference_timeout_s: 0.1
+    controller:                 # Section V: k1 = k2 = 1, γ_m = 0.1, γ_Fq = 0.01, m̂(0) = 3.1
+      k1: [1.0, 1.0, 1.0]
+      k2: [1.0, 1.0, 1.0]
+      gamma_m: 0.1
+      gamma_Fq: [0.01, 0.01, 0.0]
+      m_hat0_kg: 3.1
+    link:
+      # Pixhawk 4 TELEM2 (PX4: MAV_1_CONFIG = TELEM 2, MAV_1_MODE = Onboard,
+      # SER_TEL2_BAUD = 921600) through a 3.3 V USB-UART adapter on the ground station side.
+      # Not the Pixhawk's USB port (/dev/ttyACM*): PX4 means TELEM2 for an offboard link, USB
+      # for QGroundControl on the bench, and /dev/ttyACM0 here is the OpenCR. The ttyUSB number
+      # follows the order of enumeration: a /dev/serial/by-id/... name of the adapter is safer.
+      url: /dev/ttyUSB0:921600
+
+# Arm loop (eqs. 23-25) on the XM430 bus at 100 Hz: one sync read + one sync write per cycle.
+/**/arm_controller:
+  ros__parameters:
+    rate_hz: 100.0
+    reference_timeout_s: 0.1
+    # The paper's Section V gives no arm gains: these are the ones tuned on the bus emulator
+    # (the twin, config/twin.yaml; stiffer than Section IV's k9 = k10 = 1, see doc/derivation.md).
+    controller:
+      k9: [4.0, 3.0, 3.0]
+      k10: [4.0, 3.0, 3.0]
+      gamma_N: 20.0
+      gamma_I_eta: 1.0
+    bus:                        # OpenCR in usb_to_dxl mode, DYNAMIXEL Protocol 2.0
+      port: /dev/ttyACM0
+      baud: 1000000
+      bus_watchdog_ms: 100      # a servo stops 100 ms after the last instruction packet
+      reply_timeout_ms: 5.0
+      joints:
+        names: [joint1, joint2, joint3]
+        joint1: {servo_id: 1, limits_rad: [-3.1416, 3.1416], zero_offset_ticks: 2048, direction: 1}
+        joint2: {servo_id: 2, limits_rad: [-0.7, 2.2], zero_offset_ticks: 2048, direction: 1}
+        joint3: {servo_id: 3, limits_rad: [-2.2, 2.2], zero_offset_ticks: 2048, direction: 1}
