@@ -209,6 +209,16 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, progress=print) -> di
         if time.monotonic() > deadline:
             raise RuntimeError("the mocap node reports no odometry stream")
         time.sleep(0.1)
+    deadline = time.monotonic() + 30.0
+    while True:  # the controller itself sees both streams (discovery can take seconds)
+        status = monitor.diagnostic("uav_controller: controller") or {}
+        if max(float(status.get("odometry_age_s", "inf")),
+               float(status.get("reference_age_s", "inf"))) < 0.5:
+            break
+        graph.check()
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the UAV controller lacks odometry or a reference: {status}")
+        time.sleep(0.1)
     time.sleep(1.0)  # let the filters settle on the stream
     for service in ("arm", "start_mission"):
         answer = monitor.call(service)

@@ -374,6 +374,8 @@ class UavControllerNode(Node):
         error = self._error[0] if now - self._error[1] < 5.0 else ""
         controller = status("controller", ERROR if error else level, error or self.state.value,
                             state=self.state.value, odometry_age_s=float(age),
+                            reference_age_s=float(now - self._ref.stamp_s) if self._ref
+                            else math.inf,
                             odometry_rate_hz=self._odom_rate.rate_hz(),
                             m_hat_kg=float(self.controller.m_hat))
         values = {"mode": link.mode, "armed": link.armed, "setpoints_sent": link.setpoints_sent,
