@@ -83,8 +83,11 @@
     bus:
       port: /tmp/aerial_manip_ros/ttyDXL
       baud: 1000000
-      bus_watchdog_ms: 500      # the rig uses 100; this shared machine stalls processes longer
-      reply_timeout_ms: 20.0    # the rig uses 5; the twin runs on a shared, noisy machine
+      # the rig's 100 ms / 5 ms / 5 cycles, relaxed: on this shared machine the twin's process
+      # (the "servos") stalls now and then for up to ~0.7 s, mostly at start-up
+      bus_watchdog_ms: 1000
+      reply_timeout_ms: 20.0
+      max_consecutive_failures: 100
       joints:
         names: [joint1, joint2, joint3]
         joint1: {servo_id: 1, limits_rad: [-3.1416, 3.1416], zero_offset_ticks: 2048, direction: 1}

@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -150,7 +151,11 @@ class NodeStartupError(RuntimeError):
     """The node cannot start (a device missing, a driver refusing): exit status 1."""
 
 
+_stop_requested = threading.Event()
+
+
 def _interrupt(signum: int, frame: object) -> None:
+    _stop_requested.set()
     raise KeyboardInterrupt
 
 
@@ -189,6 +194,11 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # the interrupt can land inside rclpy's C++ (taking a message), which reports it as a
+        # RuntimeError of its own: still the stop that was asked for
+        if not _stop_requested.is_set():
+            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)

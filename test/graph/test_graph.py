@@ -89,6 +89,7 @@ def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(
             "filter": {"gate_m": -1.0}}}}))
         process = graph.start_node("mocap", [bad], name="mocap_bad")
         assert process.wait(30.0) == 2
+        del graph.processes["mocap_bad"]
         log = (graph.out / "logs" / "mocap_bad.log").read_text()
         assert "filter.gate_m" in log and "must be > 0" in log, log
 
@@ -137,5 +138,4 @@ def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(
             spinner.stop()
         codes = graph.stop()
         rclpy.try_shutdown()
-    codes.pop("mocap_bad", None)
     assert all(code == 0 for code in codes.values()), codes
