@@ -83,10 +83,9 @@
     bus:
       port: /tmp/aerial_manip_ros/ttyDXL
       baud: 1000000
-      # the rig's 100 ms / 5 ms / 5 cycles, relaxed: on this shared machine the twin's process
-      # (the "servos") stalls now and then for up to ~0.7 s, mostly at start-up
+      # the rig's 100 ms watchdog and 5 failed cycles, relaxed: on this shared machine the
+      # twin's process (the "servos") stalls now and then for up to ~0.7 s, mostly at start-up
       bus_watchdog_ms: 1000
-      reply_timeout_ms: 20.0
       max_consecutive_failures: 100
       joints:
         names: [joint1, joint2, joint3]

@@ -311,8 +311,7 @@ class UavControllerNode(Node):
             refusal = self._refusal(ros_now_s(self))
         if refusal is None:
             try:
-                self.link.start_offboard()
-                self.link.arm()
+                self.link.start_offboard()  # OFFBOARD, then arm, each confirmed by PX4
             except Px4LinkError as err:
                 refusal = f"PX4 refused: {err}"
         if refusal is not None:
