@@ -67,8 +67,9 @@ class ArmControllerNodeConfig:
 
 
 class ArmControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__("arm_controller")
+    def __init__(self, **node_options) -> None:
+        """``node_options``: rclpy Node keyword arguments (namespace, …)."""
+        super().__init__("arm_controller", **node_options)
         self.params = ParamBinding(self, ArmControllerNodeConfig,
                                    live=("controller", "reference_timeout_s"),
                                    on_change=self._reconfigure)

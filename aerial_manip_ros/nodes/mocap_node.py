@@ -46,8 +46,9 @@ class MocapNodeConfig:
 
 
 class MocapNode(Node):
-    def __init__(self) -> None:
-        super().__init__("mocap")
+    def __init__(self, **node_options) -> None:
+        """``node_options``: rclpy Node keyword arguments (namespace, …)."""
+        super().__init__("mocap", **node_options)
         self.params = ParamBinding(self, MocapNodeConfig)
         self.params.check_undeclared()
         cfg: MocapNodeConfig = self.params.config

@@ -114,8 +114,9 @@ def load_mission(cfg: EeReferenceConfig) -> MissionConfig:
 
 
 class ReferenceNode(Node):
-    def __init__(self) -> None:
-        super().__init__("reference")
+    def __init__(self, **node_options) -> None:
+        """``node_options``: rclpy Node keyword arguments (namespace, …)."""
+        super().__init__("reference", **node_options)
         self.params = ParamBinding(self, ReferenceNodeConfig,
                                    live=("state_timeout_s", "ee_reference.timeout_s"))
         self.params.check_undeclared()

@@ -118,8 +118,9 @@ def small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
 
 
 class TwinNode(Node):
-    def __init__(self) -> None:
-        super().__init__("twin")
+    def __init__(self, **node_options) -> None:
+        """``node_options``: rclpy Node keyword arguments (namespace, …)."""
+        super().__init__("twin", **node_options)
         self.params = ParamBinding(self, TwinNodeConfig, live=("mocap",))
         self.params.check_undeclared()
         cfg: TwinNodeConfig = self.params.config

@@ -101,8 +101,9 @@ ESTIMATE_LABELS = ("m_hat_kg", "Fq_hat_x_N", "Fq_hat_y_N", "Fq_hat_z_N")
 
 
 class UavControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__("uav_controller")
+    def __init__(self, **node_options) -> None:
+        """``node_options``: rclpy Node keyword arguments (namespace, …)."""
+        super().__init__("uav_controller", **node_options)
         self.params = ParamBinding(self, UavControllerNodeConfig, live=(
             "controller", "odometry_timeout_s", "arm_max_odometry_age_s", "reference_timeout_s"),
             on_change=self._reconfigure)

@@ -128,8 +128,10 @@ def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(
         assert px4_mode(monitor) == "OFFBOARD"
         monitor.set_mocap(False)
         wait_until(lambda: px4_mode(monitor) == "AUTO.LAND", 5.0, "PX4 to land", graph)
-        controller = monitor.diagnostic("uav_controller: controller") or {}
-        assert "odometry" in controller.get("message", ""), controller
+        # the controller says why (its diagnostics come at 2 Hz)
+        wait_until(lambda: "odometry" in (monitor.diagnostic("uav_controller: controller")
+                                          or {}).get("message", ""), 3.0,
+                   "the failsafe in the controller's diagnostics", graph)
         monitor.set_mocap(True)
         time.sleep(2.0)
         graph.check("twin", "mocap", "arm_controller", "reference", "uav_controller")
