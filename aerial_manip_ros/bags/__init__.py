@@ -1,0 +1,1 @@
+"""rosbag2 recording, replay, offline evaluation and reports."""
