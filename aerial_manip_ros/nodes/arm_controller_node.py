@@ -6,8 +6,10 @@ reference and writes Goal Current, all in one 10 ms cycle, then publishes ``join
 (sensor_msgs/JointState; effort: the servo model's torque of Present Current, N·m).
 
 With no reference yet, or one older than ``reference_timeout_s``, the arm holds the position it
-had when the reference went missing (zero rates). A bus failure turns the torque off (the
-driver's safe shutdown) and is reported in ``diagnostics``; the node keeps running.
+had when the reference went missing (zero rates). In a cycle where a joint gave no valid reply
+(the driver retried once) the last torque is sent again and the adaptive laws do not step. A
+bus failure turns the torque off (the driver's safe shutdown) and is reported in
+``diagnostics``; the node keeps running.
 """
 
 from __future__ import annotations
@@ -82,6 +84,7 @@ class ArmControllerNode(Node):
         self._hold: np.ndarray | None = None
         self._holding_since: float | None = None
         self._tau = np.zeros(len(self.names))
+        self._stale_cycles = 0
         self._rate = RateMeter()
         self._pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
         self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
@@ -117,9 +120,13 @@ class ArmControllerNode(Node):
             self._ref = ref
 
     def _control(self, reading: JointReading) -> np.ndarray:
-        """(bus thread) τ_η for this cycle."""
+        """(bus thread) τ_η for this cycle; the last one again while a joint is stale (no
+        adaptation on old encoder values)."""
         now = time.time()  # ROS time: the system clock
         with self._lock:
+            if any(reading.stale):
+                self._stale_cycles += 1
+                return self._tau
             ref = self._ref
             if ref is not None and now - ref.stamp_s <= self.params.config.reference_timeout_s:
                 if self._hold is not None:
@@ -149,6 +156,7 @@ class ArmControllerNode(Node):
     def _diagnostics(self):
         state = self.runner.state()
         values = {"rate_hz": self._rate.rate_hz(), "cycles": state.cycles,
+                  "stale_cycles": self._stale_cycles,
                   "late_ticks": state.late_ticks, "max_cycle_ms": 1e3 * state.max_cycle_s}
         if state.last_error is not None or not state.running:
             return [status("bus", ERROR, f"bus stopped: {state.last_error}", **values)]

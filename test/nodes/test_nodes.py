@@ -543,6 +543,33 @@ def test_arm_controller_moves_the_joints_to_the_reference(ros, spin):
                                        for s in statuses(diags, "reference", t_ref)), 3.0)
 
 
+@pytest.mark.twin
+@pytest.mark.flaky(reruns=2)
+def test_arm_controller_does_not_adapt_on_stale_joints(ros, spin):
+    with DxlBusEmulator(DxlBusEmulatorConfig(), None, ARM_MAPPING) as emulator:
+        params = arm_params(emulator.port_path)
+        params["bus"]["max_consecutive_failures"] = 200  # the bus must outlive the silence
+        ros(params, "arm_controller")
+        with closing(ArmControllerNode()) as node:
+            assert spin([node], lambda: node.runner.state().cycles > 20, 5.0)
+            n_hat = node.controller.N_hat.copy()
+            cycles = node.runner.state().cycles
+            emulator.drop_replies(2, None)  # servo 2 silent: its joint goes stale
+            assert spin([node], lambda: node._stale_cycles >= 3, 3.0)
+            held = node.controller.N_hat.copy()
+            stale = node._stale_cycles
+            assert spin([node], lambda: node._stale_cycles >= stale + 2, 3.0)
+            # no step of the adaptive laws while a joint is stale
+            np.testing.assert_array_equal(node.controller.N_hat, held)
+            emulator.clear_faults()  # replies again: fresh cycles, the loop steps again
+            spin([node], lambda: False, 0.3)
+            after = node._stale_cycles
+            spin([node], lambda: False, 0.3)
+            assert node._stale_cycles == after
+            assert node.runner.state().running and node.runner.state().cycles > cycles
+            assert n_hat.shape == held.shape
+
+
 # -- twin ------------------------------------------------------------------------------------
 
 
