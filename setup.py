@@ -34,6 +34,8 @@ setup(
             'uav_controller = aerial_manip_ros.nodes.uav_controller_node:main',
             'arm_controller = aerial_manip_ros.nodes.arm_controller_node:main',
             'twin = aerial_manip_ros.nodes.twin_node:main',
+            'aerial-manip-record = aerial_manip_ros.bags.recorder:main',
+            'aerial-manip-play = aerial_manip_ros.bags.player:main',
         ],
     },
 )

@@ -44,6 +44,9 @@
 /**/uav_controller:
   ros__parameters:
     rate_hz: 200.0
+    # SCHED_FIFO for the 200 Hz loop and the MAVLink sender: give the user an rtprio limit
+    # (e.g. `@realtime - rtprio 60` in /etc/security/limits.d/); refused -> a warning only
+    realtime_priority: 50
     odometry_timeout_s: 0.1     # odometry older than this in flight: PX4 AUTO.LAND
     arm_max_odometry_age_s: 0.05
     reference_timeout_s: 0.1
@@ -60,6 +63,7 @@
       # for QGroundControl on the bench, and /dev/ttyACM0 here is the OpenCR. The ttyUSB number
       # follows the order of enumeration: a /dev/serial/by-id/... name of the adapter is safer.
       url: /dev/ttyUSB0:921600
+      sender_realtime_priority: 50
 
 # Arm loop (eqs. 23-25) on the XM430 bus at 100 Hz: one sync read + one sync write per cycle.
 /**/arm_controller:

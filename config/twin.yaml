@@ -58,6 +58,7 @@
 /**/uav_controller:
   ros__parameters:
     rate_hz: 200.0
+    realtime_priority: 50       # SCHED_FIFO for the 200 Hz loop (a warning if not allowed)
     # the rig's 0.1 s / 0.05 s, relaxed: this shared machine stalls processes for 100 ms and more
     odometry_timeout_s: 0.3
     arm_max_odometry_age_s: 0.15
@@ -70,6 +71,7 @@
       m_hat0_kg: 3.1
     link:
       url: udpin:127.0.0.1:14550
+      sender_realtime_priority: 50
 
 /**/arm_controller:
   ros__parameters:

@@ -84,7 +84,7 @@ from .mavlink_util import (
     px4_mode_name,
     signing_timestamp_now,
 )
-from .timing import ThrottledLog, next_deadline
+from .timing import ThrottledLog, make_thread_realtime, next_deadline
 
 ATTITUDE_TYPE_MASK = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                       | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -116,6 +116,9 @@ class Px4LinkConfig:
                                   description="our component id (190: MAV_COMP_ID_MISSIONPLANNER)")
     setpoint_rate_hz: float = param(200.0, units="Hz", min=10.0, max=500.0,
                                     description="SET_ATTITUDE_TARGET stream rate")
+    sender_realtime_priority: int = param(0, min=0, max=99, read_only=True,
+                                          description="SCHED_FIFO priority of the setpoint "
+                                                      "sender thread (0: normal scheduling)")
     setpoint_timeout_s: float = param(0.5, units="s", positive=True, max=1.0,
                                       description="stop streaming when the controller has given "
                                                   "no new setpoint for this long (PX4 then fails "
@@ -536,6 +539,9 @@ class Px4Link:
         return True
 
     def _setpoint_loop(self) -> None:
+        refused = make_thread_realtime(self.config.sender_realtime_priority)
+        if refused:
+            self._log.warning("setpoint sender: %s", refused)
         period = 1.0 / self.config.setpoint_rate_hz
         deadline = time.monotonic()
         while not self._stop.is_set():

@@ -5,10 +5,26 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import threading
 import time
 
 CATCH_UP_S = 0.05
 """A periodic loop catches up on ticks up to this late; after a longer stall it skips them."""
+
+
+def make_thread_realtime(priority: int) -> str | None:
+    """Put the calling thread in SCHED_FIFO at ``priority`` (1-99; 0: leave it alone), so that
+    it runs when its deadline comes even if other processes keep the cores busy. Returns why
+    it could not (no CAP_SYS_NICE / RLIMIT_RTPRIO, not Linux), or None."""
+    if priority <= 0:
+        return None
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_FIFO,
+                              os.sched_param(priority))
+    except (AttributeError, OSError) as err:
+        return f"SCHED_FIFO {priority} refused ({err}); running at normal priority"
+    return None
 
 
 def next_deadline(deadline: float, period: float, now: float) -> tuple[float, int]:

@@ -57,6 +57,8 @@ class ArmControllerNodeConfig:
                                        description="an older arm reference: hold position")
     port_wait_s: float = param(10.0, units="s", min=0.0, read_only=True,
                                description="wait this long for the bus device to appear")
+    startup_attempts: int = param(3, min=1, max=20, read_only=True,
+                                  description="bus start-ups tried (1 s apart) before giving up")
     controller: ArmControlConfig = section(ArmControlConfig)
     bus: Xm430BusConfig = section(Xm430BusConfig)
 
@@ -90,12 +92,18 @@ class ArmControllerNode(Node):
         self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
                                  COMMAND_QOS)
         self._wait_for_port(cfg.bus.port, cfg.port_wait_s)
-        self.runner = Xm430BusRunner(Xm430Bus(cfg.bus), cfg.rate_hz, command_timeout_s=None,
-                                     control=self._control, on_cycle=self._publish)
-        try:
-            self.runner.start()
-        except Xm430BusError as err:
-            raise NodeStartupError(f"arm bus start-up failed: {err}") from None
+        for attempt in range(1, cfg.startup_attempts + 1):
+            self.runner = Xm430BusRunner(Xm430Bus(cfg.bus), cfg.rate_hz, command_timeout_s=None,
+                                         control=self._control, on_cycle=self._publish)
+            try:
+                self.runner.start()
+                break
+            except Xm430BusError as err:
+                if attempt == cfg.startup_attempts:
+                    raise NodeStartupError(f"arm bus start-up failed {attempt} times, last: "
+                                           f"{err}") from None
+                self.get_logger().warning(f"arm bus start-up failed ({err}): again in 1 s")
+                time.sleep(1.0)
         Diagnostics(self, self._diagnostics)
 
     @staticmethod

@@ -40,7 +40,7 @@ from ..core.params import param, section
 from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
 from ..core.uav_control import UavControlConfig, UavPositionController
 from ..drivers.px4_link import Px4Link, Px4LinkConfig, Px4LinkError
-from ..drivers.timing import next_deadline
+from ..drivers.timing import make_thread_realtime, next_deadline
 from .common import (
     COMMAND_QOS,
     ERROR,
@@ -83,6 +83,10 @@ class UavControllerNodeConfig:
     log_every_n_ticks: int = param(4, min=1, max=100,
                                    description="publish setpoint/* every n-th tick (4: 50 Hz) "
                                                "and estimates every 5n-th")
+    realtime_priority: int = param(0, min=0, max=99, read_only=True,
+                                   description="SCHED_FIFO priority of the control loop thread "
+                                               "(0: normal scheduling; see also "
+                                               "link.sender_realtime_priority)")
     forward_mocap: bool = param(True, read_only=True,
                                 description="forward odometry to PX4's EKF2 (ODOMETRY)")
     controller: UavControlConfig = section(UavControlConfig)
@@ -154,6 +158,9 @@ class UavControllerNode(Node):
 
     def _run(self) -> None:
         """The position loop on absolute deadlines (a late tick is caught up, never doubled)."""
+        refused = make_thread_realtime(self.params.config.realtime_priority)
+        if refused:
+            self._report(f"control loop: {refused}", log=True)
         deadline = time.monotonic()
         while not self._stop.is_set():
             try:
