@@ -34,7 +34,15 @@ from rosbags.rosbag2 import ReaderError
 
 from ..core.errors import ConfigError
 from ..core.params import param
-from ..nodes.common import ERROR, OK, Diagnostics, NodeStartupError, run_node, status
+from ..nodes.common import (
+    ERROR,
+    LATCHED_QOS,
+    OK,
+    Diagnostics,
+    NodeStartupError,
+    run_node,
+    status,
+)
 from ..nodes.ros_params import ParamBinding
 from .bagio import BagError, bag_topics, typestore
 from .recorder import is_latched_topic, message_class
@@ -42,9 +50,6 @@ from .recorder import is_latched_topic, message_class
 PLAY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
-PLAY_LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                              reliability=ReliabilityPolicy.RELIABLE,
-                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass(frozen=True)
@@ -104,7 +109,7 @@ class PlayerNode(Node):
         self._publishers_by_topic = {
             topic: self.create_publisher(
                 message_class(msgtype), topic,
-                PLAY_LATCHED_QOS if is_latched_topic(topic) else PLAY_QOS)
+                LATCHED_QOS if is_latched_topic(topic) else PLAY_QOS)
             for topic, msgtype in self.topic_types.items()}
         self._on_done = on_done
         self._lock = threading.Lock()

@@ -192,8 +192,9 @@ class RecorderNode(Node):
             try:
                 resolved = self.resolve_topic_name(name)
             except Exception as err:  # rclpy's name validation errors
+                reason = str(err).split(", at ")[0]  # not rcl's source location
                 raise ConfigError("topics", list(cfg.topics),
-                                  f"{name!r} is not a valid topic name ({err})") from None
+                                  f"{name!r} is not a valid topic name ({reason})") from None
             if resolved not in self.topics:
                 self.topics.append(resolved)
         self.bag_path = Path(cfg.bag_path) if cfg.bag_path else default_bag_path()

@@ -32,6 +32,10 @@ from .ros_params import ParamBinding
 NODES = ("twin", "mocap", "arm_controller", "reference", "uav_controller")
 """Start order: the hardware (or its twin) first, the consumers of its streams after."""
 
+MODULES = {**{n: f"aerial_manip_ros.nodes.{n}_node" for n in NODES},
+           "recorder": "aerial_manip_ros.bags.recorder"}
+"""The module behind each node's console script."""
+
 
 def node_sections(params: dict, node: str, namespace: str = "") -> dict:
     """The ``ros__parameters`` of ``node`` in a parameter file's mapping (``/**``, ``/**/node``,
@@ -142,7 +146,7 @@ class Graph:
     def command(self, node: str, extra_files: list[Path] = (), name: str | None = None
                 ) -> list[str]:
         """The command line of ``node`` (renamed to ``name`` if given)."""
-        args = [sys.executable, "-m", f"aerial_manip_ros.nodes.{node}_node", "--ros-args"]
+        args = [sys.executable, "-m", MODULES[node], "--ros-args"]
         for path in [*self.run_files, *extra_files]:
             args += ["--params-file", str(path)]
         if self.namespace:

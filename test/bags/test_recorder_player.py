@@ -334,6 +334,40 @@ def test_recorder_process_stopped_mid_write_leaves_a_readable_bag(sig, ros, tmp_
     assert numbers[0] < 100  # recording started with the stream
 
 
+ATEXIT_SCRIPT = """
+import sys, time, rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from std_msgs.msg import Header
+from aerial_manip_ros.bags.recorder import RecorderNode
+rclpy.init()
+recorder = RecorderNode(parameter_overrides=[
+    Parameter("bag_path", value=sys.argv[1]), Parameter("topics", value=["test/exit"]),
+    Parameter("discovery_period_s", value=0.05)])
+probe = rclpy.create_node("probe")
+pub = probe.create_publisher(Header, "/test/exit", 10)
+executor = SingleThreadedExecutor()
+executor.add_node(recorder)
+executor.add_node(probe)
+deadline = time.monotonic() + 20.0
+while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+    executor.spin_once(timeout_sec=0.01)
+pub.publish(Header(frame_id="bye"))
+while not recorder.message_counts() and time.monotonic() < deadline:
+    executor.spin_once(timeout_sec=0.01)
+# no close(), no shutdown: the interpreter exits with the bag open
+"""
+
+
+def test_recorder_closes_the_bag_at_interpreter_exit_when_never_closed(tmp_path):
+    path = tmp_path / "bag"
+    proc = subprocess.run([sys.executable, "-c", ATEXIT_SCRIPT, str(path)],
+                          env=dict(os.environ), cwd=tmp_path, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert [m.msg.frame_id for m in read_bag(path)] == ["bye"]
+
+
 def test_recorder_refuses_an_existing_bag_path(ros, tmp_path):
     path = tmp_path / "bag"
     path.mkdir()
@@ -412,6 +446,19 @@ def test_player_plays_only_the_selected_topics_and_loops(ros, tmp_path):
     assert plays == []
     frames = [plain(m) for _, m in others]
     assert frames[:2 * n_other] == [plain(pose(k)) for k in range(n_other)] * 2
+
+
+@pytest.mark.flaky(reruns=2)
+def test_player_topics_follow_ros_remapping(ros, tmp_path):
+    path = tmp_path / "bag"
+    t_ns, _ = write_play_bag(path)
+    with closing(Node("listener")) as listener:
+        plays = listen(listener, Header, "/rig2/play")
+        with closing(PlayerNode(cli_args=["--ros-args", "-r", "/test/play:=/rig2/play"],
+                                parameter_overrides=params(bag_path=str(path), rate=20.0,
+                                                           start_delay_s=0.5))) as player:
+            assert spin([listener, player], lambda: len(plays) == len(t_ns), 10.0)
+    assert [m.frame_id for _, m in plays] == [str(i) for i in range(len(t_ns))]
 
 
 def player_command(*args: str) -> list[str]:
