@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import threading
 import time
@@ -23,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, WrenchStamped
 from nav_msgs.msg import Odometry
@@ -251,6 +253,33 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, progress=print) -> di
                                        if f"sample_age_{k}_ms" in controller}}
 
 
+RECORDED = ("odom", "joint_states", "reference/uav", "reference/arm", "setpoint/thrust")
+"""Topics the recorder must have subscribed to before the flight starts."""
+
+
+def start_recorder(graph: Graph, monitor: Monitor, timeout_s: float = 30.0) -> Path:
+    """Record the graph's topics to ``<out>/bag`` (a bag of an earlier run there is replaced)
+    with the recorder node as a process of the graph; returns the bag's path once the recorder
+    has subscribed to the flight's topics."""
+    bag = (graph.out / "bag").resolve()
+    if bag.exists():
+        shutil.rmtree(bag)
+    params = graph.out / "recorder.yaml"
+    params.write_text(yaml.safe_dump({"/**/recorder": {"ros__parameters": {
+        "bag_path": str(bag)}}}))
+    graph.start_node("recorder", [params])
+    deadline = time.monotonic() + timeout_s
+    while True:
+        status = monitor.diagnostic("recorder: bag") or {}
+        waiting = status.get("waiting_for", "").split(", ")
+        if status and not any(name.endswith(f"/{t}") for name in waiting for t in RECORDED):
+            return bag
+        graph.check()
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the recorder did not subscribe within {timeout_s} s: {status}")
+        time.sleep(0.1)
+
+
 def _counter(monitor: Monitor, status_suffix: str, key: str) -> tuple[float, int] | None:
     """(when it arrived, value) of the newest report of counter ``key`` in a status."""
     values = monitor.diagnostic(status_suffix)
@@ -297,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="seconds of flight after the mission start (default: the "
                              "mission's length, at least 30 s)")
     parser.add_argument("--no-figures", action="store_true", help="metrics only")
+    parser.add_argument("--no-bag", action="store_true", help="do not record the flight")
     args = parser.parse_args(argv)
     try:
         files = [resolve_config_path(f, "files") for f in (args.files or ["twin.yaml"])]
@@ -327,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
         rig = RigModel(ref_cfg.rig)
         monitor = Monitor(tuple(j.name for j in ref_cfg.rig.arm.joints))
         spinner = Spinner(monitor)
+        bag = start_recorder(graph, monitor) if not args.no_bag else None
         flight = fly(graph, monitor, duration, progress=print)
         obstacles = [ObstacleLog(tuple(o.center_m), o.activation_distance_m, o.safety_distance_m)
                      for o in ref_cfg.nsb.subtasks.obstacle_avoidance.obstacles]
@@ -347,6 +378,8 @@ def main(argv: list[str] | None = None) -> int:
         print("rates " + ", ".join(f"{k} {v:.1f} Hz" for k, v in flight["rates_hz"].items()))
         print(f"results: {out / 'metrics.json'}" + (f" and {len(figures)} figures in {out}"
                                                     if figures else ""))
+        if bag is not None:
+            print(f"bag of the flight: {bag}")
         return 0
     except KeyboardInterrupt:
         return 0
