@@ -17,7 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2 import (
+    CompressionFormat,
+    CompressionMode,
+    ReaderError,
+    StoragePlugin,
+    Writer,
+    WriterError,
+)
 from rosbags.typesys import Stores, get_typestore
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -36,20 +43,27 @@ def typestore():
 
 
 class BagWriter:
-    """Writes a new bag at ``path`` (which must not exist); thread-safe.
+    """Writes a new bag at ``path`` (which must not exist). Calls are serialized by a lock, but
+    with sqlite3 storage every call must come from the thread that made the writer (sqlite's
+    rule): a recorder gives the writer a thread of its own.
 
     ``add_topic`` before the first ``write`` of a topic; ``write`` takes the topic, the receive
     time (ns, ROS time) and the CDR bytes. ``close`` writes the index and ``metadata.yaml``;
     until then the bag is not readable, so a recorder closes it on every way out.
     """
 
-    def __init__(self, path: str | Path, storage: str = "mcap") -> None:
+    def __init__(self, path: str | Path, storage: str = "mcap", compress: bool = False) -> None:
         if storage not in STORAGES:
             raise BagError(f"storage {storage!r}: expected one of {sorted(STORAGES)}")
+        if compress and storage != "mcap":
+            raise BagError("compress: zstd chunk compression needs the mcap storage")
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f"bag {self.path}: already exists (a bag is never overwritten)")
         self._writer = Writer(self.path, version=BAG_VERSION, storage_plugin=STORAGES[storage])
+        if compress:  # zstd inside the MCAP chunks, as `ros2 bag record --compression-mode
+            # storage` would: the mcap plugin reads it natively
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._lock = threading.Lock()
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
@@ -141,6 +155,39 @@ def bag_topics(path: str | Path) -> dict[str, TopicInfo]:
         return topics
     finally:
         reader.close()
+
+
+def read_bag_raw(path: str | Path, topics: Iterable[str] | None = None
+                 ) -> Iterator[tuple[str, str, int, bytes]]:
+    """(topic, msgtype, t_ns, CDR bytes) of ``topics`` (all if None) in receive-time order."""
+    path = Path(path)
+    reader = _open_reader(path)
+    try:
+        wanted = None if topics is None else set(topics)
+        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        try:
+            for connection, t_ns, raw in reader.messages(connections=connections):
+                yield connection.topic, connection.msgtype, t_ns, bytes(raw)
+        except (ReaderError, AnyReaderError, ValueError, EOFError) as err:
+            raise BagError(f"bag {path}: cannot be read past some point ({err}); truncated?"
+                           ) from None
+    finally:
+        reader.close()
+
+
+def trim_bag(src: str | Path, dst: str | Path, topics: Iterable[str] | None = None,
+             start_ns: int | None = None, end_ns: int | None = None,
+             compress: bool = True) -> dict[str, int]:
+    """Copy the messages of ``topics`` received in [start_ns, end_ns] to a new MCAP bag
+    ``dst`` (zstd-compressed by default: for test fixtures); the counts per topic."""
+    with BagWriter(dst, "mcap", compress) as writer:
+        for topic, msgtype, t_ns, raw in read_bag_raw(src, topics):
+            if (start_ns is not None and t_ns < start_ns) or (end_ns is not None
+                                                             and t_ns > end_ns):
+                continue
+            writer.add_topic(topic, msgtype)
+            writer.write(topic, t_ns, raw)
+        return dict(writer.counts)
 
 
 def read_bag(path: str | Path, topics: Iterable[str] | None = None,
