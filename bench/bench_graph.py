@@ -69,7 +69,7 @@ def main() -> None:
         spinner = None
         try:
             graph.start()
-            monitor = Monitor(("joint1", "joint2", "joint3"))
+            monitor = Monitor()
 
             def on_hop(msg: PoseStamped) -> None:
                 age = monitor.get_clock().now().nanoseconds * 1e-9 - stamp_to_s(msg.header.stamp)

@@ -22,6 +22,7 @@
       url: udpout:127.0.0.1:14550
     dxl:
       physics_loop_hz: 500.0
+      serve_realtime_priority: 50   # the "servos" answer on time next to five busy processes
     servos:
       names: [joint1, joint2, joint3]
       joint1: {servo_id: 1, joint: 0, zero_offset_ticks: 2048, direction: 1}

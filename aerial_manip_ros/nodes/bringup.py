@@ -3,18 +3,18 @@
     aerial-manip-bringup [FILE ...] [--namespace NS] [--out DIR] [--fly] [--duration S]
 
 Without ``--fly`` it starts the nodes and waits for Ctrl-C (the rig: an operator arms and
-starts through the services). With ``--fly`` it flies the mission itself: waits for odometry,
-joint states and the references, calls ``arm`` and ``start_mission``, lets the mission run,
-calls ``land``, stops the graph and writes ``metrics.json`` and the figures to ``--out``. The
-monitor that samples the flight is an rclpy node in this process; on the twin it reads the
-twin's truth topics.
+starts through the services). With ``--fly`` it flies the mission itself: starts the recorder
+(``--out``/bag), waits for odometry, joint states and the references, calls ``arm`` and
+``start_mission``, lets the mission run, calls ``land``, stops the graph and ends with the
+report of the bag (:mod:`aerial_manip_ros.bags.report`): ``metrics.json``, ``report.md`` and
+the figures in ``--out``, with the rates and setpoint sample ages from the nodes'
+diagnostics.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import shutil
 import sys
 import threading
@@ -26,72 +26,47 @@ import numpy as np
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PointStamped, WrenchStamped
-from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, Header
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 
+from ..bags.bagio import BagError
+from ..bags.report import report
 from ..core.errors import ConfigError
-from ..core.rig import RigModel
-from ..core.rotations import R_to_euler_zxy, quat_to_R
 from ..core.trajectory import MissionTrajectory
-from ..twin.log import CaseLog, ObstacleLog
-from ..twin.metrics import case_metrics
 from .common import (
-    LATCHED_QOS,
     REALTIME_SWITCH_INTERVAL_S,
     SENSOR_QOS,
     install_stop_signals,
     resolve_config_path,
-    stamp_to_s,
 )
 from .graph import Graph, node_config
-from .msgs import from_joint_reference, from_joint_state, from_odometry, from_point_reference
 from .reference_node import ReferenceNodeConfig, load_mission
 
 
 class Monitor(Node):
-    """Samples the flight at ``rate_hz`` from the graph's topics; counts message rates."""
+    """The bring-up's view of the graph: diagnostics, the references' arrival, the services."""
 
-    def __init__(self, joint_names: tuple[str, ...], rate_hz: float = 50.0) -> None:
+    def __init__(self) -> None:
         super().__init__("flight_monitor")
-        self.names = joint_names
-        self.latest: dict[str, Any] = {}
-        self.counts: dict[str, int] = {}
-        self.diagnostics: dict[str, dict[str, str]] = {}
-        self.rows: list[dict[str, Any]] = []
-        self.mission_start_s: float | None = None
+        self.latest: set[str] = set()
+        self.diagnostics: dict[str, dict[str, Any]] = {}
         self._lock = threading.Lock()
-        subs = [("twin/odom_truth", Odometry, from_odometry),
-                ("twin/ee_truth", PointStamped, _point),
-                ("reference/ee_desired", PointStamped, _point),
-                ("reference/uav", MultiDOFJointTrajectory, from_point_reference),
-                ("reference/arm", JointTrajectory, lambda m: from_joint_reference(m, self.names)),
-                ("joint_states", JointState, lambda m: _joint_state(m, self.names)),
-                ("setpoint/thrust", WrenchStamped, lambda m: m.wrench.force.z),
-                ("estimates", Float64MultiArray, _estimates)]
-        for topic, msg_type, convert in subs:
-            qos = SENSOR_QOS if msg_type in (Odometry, JointState, PointStamped) else 10
-            self.create_subscription(msg_type, topic, self._store(topic, convert), qos)
+        for topic, msg_type in (("joint_states", JointState),
+                                ("reference/uav", MultiDOFJointTrajectory),
+                                ("reference/arm", JointTrajectory)):
+            self.create_subscription(msg_type, topic, self._seen(topic), SENSOR_QOS)
         self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 50)
-        self.create_subscription(Header, "mission/start", self._on_start, LATCHED_QOS)
         self.clients_ = {name: self.create_client(Trigger, name)
                          for name in ("arm", "start_mission", "land", "kill")}
         self.mocap_switch = self.create_client(SetBool, "twin/mocap_enabled")
-        self.create_timer(1.0 / rate_hz, self._sample)
 
-    def _store(self, topic: str, convert):
+    def _seen(self, topic: str):
         def callback(msg) -> None:
-            value = convert(msg)
-            if value is None:
-                return
             with self._lock:
-                self.latest[topic] = value
-                self.counts[topic] = self.counts.get(topic, 0) + 1
+                self.latest.add(topic)
         return callback
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
@@ -103,26 +78,7 @@ class Monitor(Node):
                                             "received_s": now,
                                             **{kv.key: kv.value for kv in s.values}}
 
-    def _on_start(self, msg: Header) -> None:
-        self.mission_start_s = stamp_to_s(msg.stamp)
-
-    def _sample(self) -> None:
-        if self.mission_start_s is None:
-            return
-        with self._lock:
-            latest = dict(self.latest)
-        needed = ("twin/odom_truth", "twin/ee_truth", "reference/ee_desired", "reference/uav",
-                  "reference/arm", "joint_states", "setpoint/thrust")
-        if any(k not in latest for k in needed):
-            return
-        now = self.get_clock().now().nanoseconds * 1e-9
-        row = {k: latest[k] for k in needed}
-        row["estimates"] = latest.get("estimates")
-        row["t_s"] = now - self.mission_start_s
-        with self._lock:
-            self.rows.append(row)
-
-    def diagnostic(self, suffix: str) -> dict[str, str] | None:
+    def diagnostic(self, suffix: str) -> dict[str, Any] | None:
         """The newest status whose name ends with ``suffix`` (e.g. "twin: px4")."""
         with self._lock:
             for name, values in self.diagnostics.items():
@@ -158,27 +114,6 @@ class Monitor(Node):
             if time.monotonic() > deadline:
                 raise RuntimeError(f"no message on {missing} within {timeout_s} s")
             time.sleep(0.05)
-
-
-def _point(msg: PointStamped) -> np.ndarray:
-    return np.array([msg.point.x, msg.point.y, msg.point.z])
-
-
-def _joint_state(msg: JointState, names: tuple[str, ...]):
-    state = from_joint_state(msg, names)
-    if state is None:
-        return None
-    order = [list(msg.name).index(n) for n in names]
-    effort = np.array(msg.effort)[order] if len(msg.effort) == len(msg.name) else \
-        np.zeros(len(names))
-    return state[1], effort
-
-
-def _estimates(msg: Float64MultiArray) -> dict[str, float] | None:
-    labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
-    if len(labels) != len(msg.data):
-        return None
-    return dict(zip(labels, msg.data, strict=True))
 
 
 class Spinner:
@@ -288,33 +223,6 @@ def _counter(monitor: Monitor, status_suffix: str, key: str) -> tuple[float, int
     return values["received_s"], int(values[key])
 
 
-def flight_log(monitor: Monitor, rig: RigModel, takeoff_end_s: float,
-               obstacles: list[ObstacleLog], duration_s: float) -> CaseLog:
-    """The monitor's samples of the flight (mission start to ``duration_s``, before the
-    landing) as a CaseLog (the format of the lockstep runs' figures)."""
-    rows = [r for r in monitor.rows if 0.0 <= r["t_s"] <= duration_s]
-    if not rows:
-        raise RuntimeError("the monitor has no samples of the flight")
-    est_keys = sorted({k for r in rows if r["estimates"] for k in r["estimates"]})
-    estimates = {k: np.array([(r["estimates"] or {}).get(k, math.nan) for r in rows])
-                 for k in est_keys}
-    return CaseLog(
-        name="graph", t_s=np.array([r["t_s"] for r in rows]),
-        p_W_E=np.array([r["twin/ee_truth"] for r in rows]),
-        p_W_Ed=np.array([r["reference/ee_desired"] for r in rows]),
-        p_W_B=np.array([r["twin/odom_truth"].p_W_B for r in rows]),
-        p_W_Bd=np.array([r["reference/uav"].p_W for r in rows]),
-        euler_zxy_rad=np.array([R_to_euler_zxy(quat_to_R(r["twin/odom_truth"].quat_W_B_wxyz))
-                                for r in rows]),
-        eta_rad=np.array([r["joint_states"][0] for r in rows]),
-        eta_d_rad=np.array([r["reference/arm"].eta for r in rows]),
-        thrust_N=np.array([r["setpoint/thrust"] for r in rows]),
-        tau_eta_Nm=np.array([r["joint_states"][1] for r in rows]),
-        joint_limits_rad=rig.joint_limits_rad.copy(), takeoff_end_s=takeoff_end_s,
-        obstacles=obstacles, estimates=estimates,
-        sim_time_s=float(rows[-1]["t_s"]), wall_time_s=float(rows[-1]["t_s"]))
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="aerial-manip-bringup", description=__doc__.split(
         "\n\n")[0])
@@ -351,36 +259,12 @@ def main(argv: list[str] | None = None) -> int:
                 graph.check()
                 time.sleep(0.5)
         mission = load_mission(ref_cfg.ee_reference)
-        takeoff_end = MissionTrajectory(mission, np.zeros(3)).takeoff_end_s
         duration = args.duration or max(30.0, MissionTrajectory(mission,
                                                                 np.zeros(3)).duration_s)
-        rig = RigModel(ref_cfg.rig)
-        monitor = Monitor(tuple(j.name for j in ref_cfg.rig.arm.joints))
+        monitor = Monitor()
         spinner = Spinner(monitor)
         bag = start_recorder(graph, monitor) if not args.no_bag else None
         flight = fly(graph, monitor, duration, progress=print)
-        obstacles = [ObstacleLog(tuple(o.center_m), o.activation_distance_m, o.safety_distance_m)
-                     for o in ref_cfg.nsb.subtasks.obstacle_avoidance.obstacles]
-        log = flight_log(monitor, rig, takeoff_end, obstacles, duration)
-        metrics = {"scenario": ref_cfg.ee_reference.scenario_file,
-                   "case": ref_cfg.ee_reference.case, "flight_s": duration, **flight,
-                   "metrics": case_metrics(log)}
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-        figures = []
-        if not args.no_figures:
-            from ..twin.figures import write_figures
-
-            figures = write_figures(out, "Example 2 flown by the ROS graph against the twin",
-                                    [log])
-        m = metrics["metrics"]
-        print(f"EE RMSE after take-off {100 * m['ee_rmse_after_takeoff_m']:.2f} cm, "
-              f"min UAV-obstacle distance {m['min_obstacle_distance_m']}")
-        print("rates " + ", ".join(f"{k} {v:.1f} Hz" for k, v in flight["rates_hz"].items()))
-        print(f"results: {out / 'metrics.json'}" + (f" and {len(figures)} figures in {out}"
-                                                    if figures else ""))
-        if bag is not None:
-            print(f"bag of the flight: {bag}")
-        return 0
     except KeyboardInterrupt:
         return 0
     except (ConfigError, RuntimeError) as err:
@@ -390,11 +274,31 @@ def main(argv: list[str] | None = None) -> int:
         if spinner is not None:
             spinner.stop()
         if graph is not None:
-            codes = graph.stop()
+            codes = graph.stop()  # the recorder closes the bag
             bad = {k: v for k, v in codes.items() if v not in (0, -2)}
             if bad:
                 print(f"nodes that did not exit cleanly: {bad}", file=sys.stderr)
         rclpy.try_shutdown()
+    result = {"scenario": ref_cfg.ee_reference.scenario_file, "case": ref_cfg.ee_reference.case,
+              "flight_s": duration, **flight}
+    if bag is not None:
+        try:
+            flown = report(bag, out, files, args.namespace, not args.no_figures,
+                           "Example 2 flown by the ROS graph against the twin", duration)
+        except BagError as err:
+            print(f"aerial-manip-bringup: the flight's bag: {err}", file=sys.stderr)
+            return 1
+        result.update(bag=str(bag), metrics=flown["metrics"], bag_rates_hz=flown["rates_hz"],
+                      figures=flown.get("figures", []))
+        m = flown["metrics"]
+        print(f"EE RMSE after take-off {100 * m['ee_rmse_after_takeoff_m']:.2f} cm, "
+              f"min UAV-obstacle distance {m['min_obstacle_distance_m']:.3f} m")
+    (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    print("rates " + ", ".join(f"{k} {v:.1f} Hz" for k, v in flight["rates_hz"].items()))
+    print(f"results: {out / 'metrics.json'}"
+          + (f", {out / 'report.md'}, {len(result['figures'])} figures; the bag: {bag} "
+             "(aerial-manip-report, aerial-manip-play)" if bag is not None else ""))
+    return 0
 
 
 if __name__ == "__main__":

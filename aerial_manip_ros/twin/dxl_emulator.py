@@ -65,6 +65,7 @@ Deviations, chosen for this project:
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import select
@@ -80,6 +81,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..core.params import param, require
+from ..drivers.timing import make_thread_realtime
 from . import dxl_protocol as dxl
 from .plant import TwinPlant
 from .realtime import RealtimeTwin
@@ -96,6 +98,8 @@ from .xm430_table import (
     VELOCITY_LSB_RPM,
     ControlTable,
 )
+
+_log = logging.getLogger(__name__)
 
 VELOCITY_LSB_RAD_S = VELOCITY_LSB_RPM * 2.0 * math.pi / 60.0
 _TICKS_PER_RAD = TICKS_PER_REV / (2.0 * math.pi)
@@ -132,6 +136,9 @@ class DxlBusEmulatorConfig:
     reboot_time_s: float = param(0.0, units="s", min=0.0,
                                  description="time a servo does not listen after REBOOT or "
                                              "FACTORY RESET")
+    serve_realtime_priority: int = param(0, min=0, max=99,
+                                         description="SCHED_FIFO priority of the thread that "
+                                                     "answers the host (0: normal)")
     physics_loop_hz: float = param(1000.0, units="Hz", positive=True,
                                    description="rate of the twin loop that applies the torques")
     torque_constant_Nm_A: float = param(1.80, units="N·m/A", positive=True,
@@ -385,6 +392,9 @@ class DxlBusEmulator:
         self.stop()
 
     def _guard(self) -> None:
+        refused = make_thread_realtime(self.config.serve_realtime_priority)
+        if refused:
+            _log.warning("dxl-emu: %s", refused)
         try:
             self._serve()
         except BaseException as exc:  # re-raised by stop()/check()

@@ -77,7 +77,7 @@ def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(
     spinner = None
     try:
         graph.start()
-        monitor = Monitor(("joint1", "joint2", "joint3"))
+        monitor = Monitor()
         spinner = Spinner(monitor)
         wait_until(lambda: (monitor.diagnostic("mocap: odometry") or {}).get("message")
                    == "streaming", 60.0, "odometry", graph)
