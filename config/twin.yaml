@@ -1,5 +1,6 @@
 # The rig's nodes against the MuJoCo twin on this machine: the paper's Example 2 (Section IV-B,
-# obstacle avoidance with k_sub = 1) with the Section IV gains. Everything stays on loopback.
+# obstacle avoidance with k_sub = 1): the Section IV NSB gains, the Section V (experiment) UAV
+# gains. Everything stays on loopback.
 # ROS parameter file: one section per node; `/**/` lets the graph run under any namespace.
 # Lists of entries (obstacles, joints, servos) use `names:` plus one mapping per entry.
 
@@ -64,11 +65,15 @@
     odometry_timeout_s: 0.3
     arm_max_odometry_age_s: 0.15
     reference_timeout_s: 0.3
-    controller:                 # Section IV: k1 = k2 = 1, γ_m = 1, γ_Fq = 0.001, m̂(0) = 3.1
+    # Section V (the paper's experiment, the same structure as this graph: PX4 closes the
+    # attitude loop, MOCAP latency): k1 = k2 = 1, γ_m = 0.1, γ_Fq = 0.01, m̂(0) = 3.1. Section
+    # IV's γ_m = 1 is an integral gain of ≈ γ_m·g on the height error: with this graph's
+    # 20-140 ms sample ages it drives m̂ into a 1 Hz limit cycle (2-5 kg, ±0.2 m in z).
+    controller:
       k1: [1.0, 1.0, 1.0]
       k2: [1.0, 1.0, 1.0]
-      gamma_m: 1.0
-      gamma_Fq: [0.001, 0.001, 0.0]
+      gamma_m: 0.1
+      gamma_Fq: [0.01, 0.01, 0.0]
       m_hat0_kg: 3.1
     link:
       url: udpin:127.0.0.1:14550
