@@ -36,6 +36,7 @@ setup(
             'twin = aerial_manip_ros.nodes.twin_node:main',
             'aerial-manip-record = aerial_manip_ros.bags.recorder:main',
             'aerial-manip-play = aerial_manip_ros.bags.player:main',
+            'aerial-manip-report = aerial_manip_ros.bags.report:main',
         ],
     },
 )

@@ -10,8 +10,9 @@ errors, RMSE per axis, estimates), like the paper's Figs. 4–9 and 12–19.
 
 Time zero is the mission start (``mission/start``); the flight ends with the last setpoint
 with thrust (the UAV controller stops sending at the landing), or ``end_s`` after the start.
-The measured positions are the twin's truth when the bag has it (``twin/odom_truth``, ``twin/ee_truth``), else, on the rig, the
-odometry and the end-effector of the rig model at (odometry, joint states). Rig geometry,
+The measured positions are the twin's truth when the bag has it (``twin/odom_truth``,
+``twin/ee_truth``), else, on the rig, the odometry and the end-effector of the rig model at
+(odometry, joint states). Rig geometry,
 obstacles and the mission come from the reference node's section of the parameter files
 (default ``config/twin.yaml``). Samples are taken at 50 Hz on the bag's receive times.
 """
