@@ -37,6 +37,7 @@ setup(
             'aerial-manip-record = aerial_manip_ros.bags.recorder:main',
             'aerial-manip-play = aerial_manip_ros.bags.player:main',
             'aerial-manip-report = aerial_manip_ros.bags.report:main',
+            'aerial-manip-evaluate = aerial_manip_ros.bags.evaluator:main',
         ],
     },
 )

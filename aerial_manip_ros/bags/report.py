@@ -219,7 +219,10 @@ def report(bag: str | Path, out: str | Path, config_files: list[Path], namespace
                  for o in cfg.nsb.subtasks.obstacle_avoidance.obstacles]
     log, info = flight_log(bag, RigModel(cfg.rig), obstacles, takeoff_end, namespace, end_s,
                            progress)
-    metrics = case_metrics(log)
+    try:
+        metrics = case_metrics(log)
+    except ValueError as err:  # e.g. a flight that ends before the take-off does
+        raise BagError(f"bag {bag}: {err}") from None
     out.mkdir(parents=True, exist_ok=True)
     result = {"bag": str(bag), **info, "metrics": metrics}
     (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
