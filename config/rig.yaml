@@ -33,6 +33,7 @@
       case: with_oa
     nsb:
       lambda_task: [0.05, 0.05, 0.1]  # Section V: λ = diag{0.05, 0.05, 0.1}
+      null_space_rate_rad_s: 0.5  # as in twin.yaml: gentler arm motion for the OA push
       subtasks:
         obstacle_avoidance:     # Example 2: k_sub = 1, obstacle at [0.5, 0, 1.5], R = 0.9, r = 0.6
           gain: 1.0

@@ -50,6 +50,9 @@
       case: with_oa
     nsb:
       lambda_task: [1.0, 1.0, 1.0]
+      # the arm's null-space motion at most 0.5 rad/s (default 1): with 1 rad/s the OA push
+      # swings η2 to within 0.2 rad of the bus safety limit in transients (measured)
+      null_space_rate_rad_s: 0.5
       subtasks:
         obstacle_avoidance:
           gain: 1.0

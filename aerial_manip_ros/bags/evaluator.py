@@ -756,11 +756,11 @@ def mocap_stage(cfg: Any, poses: Stream, odom: Stream, t0_ns: int) -> StageResul
     events += [(k, 1, v) for k, v in odom_at.items()
                if k not in pose_key_set and first_pose_ns <= k <= last_pose_ns]
     events.sort(key=lambda e: (e[0], e[1]))
-    warmup_end_ns = first_pose_ns
-    if odom.stamp_ns and odom.stamp_ns[0] < first_pose_ns:
-        warmup_end_ns = first_pose_ns + int(MOCAP_WARMUP_S * NS)
-        result.notes.append(f"the node's filter ran before the bag's first pose: the first "
-                            f"{MOCAP_WARMUP_S:g} s are not compared")
+    # the node's filter may have run before the bag's first pose (a trimmed bag, a recorder
+    # started late), and its state then is unknown: the first seconds are not compared
+    warmup_end_ns = first_pose_ns + int(MOCAP_WARMUP_S * NS)
+    result.notes.append(f"the first {MOCAP_WARMUP_S:g} s of poses are not compared (the "
+                        "filter's state before the bag is unknown)")
     errors = _Errors(t0_ns, {"position_m": "m", "velocity_m_s": "m/s",
                              "attitude_rad": "rad", "body_rate_rad_s": "rad/s"})
     counters: Counter[str] = Counter()
