@@ -138,7 +138,7 @@ class ArmControllerNode(Node):
             ref = self._ref
             if ref is not None and now - ref.stamp_s <= self.params.config.reference_timeout_s:
                 if self._hold is not None:
-                    self.get_logger().info("arm reference back: tracking")
+                    self.get_logger().info("arm reference: tracking")
                 self._hold = None
                 eta_d, eta_dot_d, eta_ddot_d = ref.eta, ref.eta_dot, ref.eta_ddot
             else:
