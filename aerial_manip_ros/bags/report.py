@@ -156,10 +156,19 @@ def flight_log(bag: str | Path, rig: RigModel, obstacles: list[ObstacleLog],
         return float(np.count_nonzero((stamps >= start) & (stamps <= end)) / span) \
             if span > 0 else 0.0
 
+    def longest_gap(short: str) -> float:
+        """The longest silence of a stream in the flight (a stopped bus, a MOCAP dropout):
+        the report's samples hold its last value meanwhile."""
+        stamps = np.array(times.get(short, []))
+        inside = np.concatenate([[start], stamps[(stamps >= start) & (stamps <= end)], [end]])
+        return float(np.max(np.diff(inside)))
+
     info = {"measured_from": "twin truth" if truth else "odometry and the rig model",
             "flight_s": span,
             "rates_hz": {k: rate(k) for k in ("odom", "joint_states", "reference/uav",
-                                              "setpoint/thrust")}}
+                                              "setpoint/thrust")},
+            "longest_gap_s": {k: longest_gap(k) for k in ("odom", "joint_states",
+                                                          "reference/uav")}}
     return log, info
 
 
@@ -189,6 +198,9 @@ def markdown(metrics: dict[str, Any], info: dict[str, Any], bag: Path) -> str:
             ("flight sampled", f"{info['flight_s']:.1f} s from the mission start")]
     rates = info.get("rates_hz", {})
     rows += [(f"{k} rate", f"{v:.1f} Hz") for k, v in rates.items()]
+    rows += [(f"{k} longest gap", f"{v:.3f} s" + (" — its last value held in the samples"
+                                                   if v > 0.5 else ""))
+             for k, v in info.get("longest_gap_s", {}).items()]
     lines = [f"# Flight report: {bag.name}", "",
              f"Measured from: {info['measured_from']}.", "", "| quantity | value |",
              "|---|---|", *[f"| {k} | {v} |" for k, v in rows], ""]

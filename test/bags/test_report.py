@@ -30,8 +30,10 @@ def test_the_report_of_the_twin_bag_has_metrics_a_table_and_the_figures(tmp_path
     assert m["min_obstacle_distance_m"] > 0.6
     assert 10.0 < metrics["flight_s"] <= 12.1
     assert metrics["rates_hz"]["odom"] > 100.0
+    assert 0.0 < metrics["longest_gap_s"]["joint_states"] < 0.5  # no stream stopped
     table = (tmp_path / "report.md").read_text()
     assert "| EE RMSE after take-off |" in table and "twin truth" in table
+    assert "| joint_states longest gap |" in table
     for name in ("ee_trajectory.png", "uav_trajectory.png", "joint_angles.png",
                  "obstacle_distance.png", "ee_error.png", "rmse.png", "estimates.png"):
         assert (tmp_path / name).stat().st_size > 10_000, name
