@@ -41,6 +41,22 @@ class ParamSpec:
     read_only: bool = False  # may not change at run time (ROS parameter descriptor)
 
 
+def constraints(spec: ParamSpec) -> list[str]:
+    """The declared constraints of a parameter in words (for tables and ROS descriptors)."""
+    parts = []
+    if spec.positive:
+        parts.append("> 0")
+    if spec.min is not None:
+        parts.append(f"≥ {spec.min:g}")
+    if spec.max is not None:
+        parts.append(f"≤ {spec.max:g}")
+    if spec.length is not None:
+        parts.append(f"{spec.length} elements")
+    if spec.choices:
+        parts.append("one of " + ", ".join(spec.choices))
+    return parts
+
+
 def param(default: Any = dataclasses.MISSING, *, units: str = "", description: str,
           min: float | None = None, max: float | None = None, positive: bool = False,
           length: int | None = None, choices: tuple[str, ...] | None = None,

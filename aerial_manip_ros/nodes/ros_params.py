@@ -42,7 +42,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..core.errors import ConfigError
-from ..core.params import ParamSpec, _is_section, _strip_optional, load
+from ..core.params import ParamSpec, _is_section, _strip_optional, constraints, load
 
 _NAMES = "names"
 # parameters every rclpy node declares itself
@@ -89,22 +89,10 @@ def _entry_names(entries: tuple, field: str) -> list[str]:
 def _descriptor(leaf: _Leaf) -> ParameterDescriptor:
     spec = leaf.spec
     text = spec.description + (f" [{spec.units}]" if spec.units else "")
-    constraints = []
-    if spec.positive:
-        constraints.append("> 0")
-    if spec.min is not None:
-        constraints.append(f">= {spec.min:g}")
-    if spec.max is not None:
-        constraints.append(f"<= {spec.max:g}")
-    if spec.length is not None:
-        constraints.append(f"{spec.length} elements")
-    if spec.choices:
-        constraints.append("one of " + ", ".join(spec.choices))
-    if leaf.optional:
-        constraints.append('"" or [] for none')
+    words = constraints(spec) + (['"" or [] for none'] if leaf.optional else [])
     descriptor = ParameterDescriptor(
         name=leaf.name, type=leaf.ros_type.value, description=text,
-        additional_constraints="; ".join(constraints), read_only=not leaf.live)
+        additional_constraints="; ".join(words), read_only=not leaf.live)
     if spec.min is not None and spec.max is not None:
         if leaf.ros_type == Parameter.Type.DOUBLE:
             descriptor.floating_point_range = [FloatingPointRange(

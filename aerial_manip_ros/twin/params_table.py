@@ -21,7 +21,14 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from ..core.params import ParamSpec, _is_section, _strip_optional, iter_params, to_dict
+from ..core.params import (
+    ParamSpec,
+    _is_section,
+    _strip_optional,
+    constraints,
+    iter_params,
+    to_dict,
+)
 from .scenario import CaseConfig
 
 NODES = {  # node name -> (module under aerial_manip_ros.nodes, configuration dataclass)
@@ -57,18 +64,7 @@ def _fmt(value) -> str:
 
 
 def _range(spec) -> str:
-    parts = []
-    if spec.positive:
-        parts.append("> 0")
-    if spec.min is not None:
-        parts.append(f"≥ {spec.min:g}")
-    if spec.max is not None:
-        parts.append(f"≤ {spec.max:g}")
-    if spec.length is not None:
-        parts.append(f"{spec.length} elements")
-    if spec.choices:
-        parts.append("one of " + ", ".join(spec.choices))
-    return "; ".join(parts)
+    return "; ".join(constraints(spec))
 
 
 def _cell(text: str) -> str:
