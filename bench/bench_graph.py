@@ -27,8 +27,8 @@ import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
 
-from aerial_manip_ros.nodes.bringup import Monitor, Spinner, fly
-from aerial_manip_ros.nodes.common import SENSOR_QOS, stamp_to_s
+from aerial_manip_ros.nodes.bringup import Monitor, fly
+from aerial_manip_ros.nodes.common import SENSOR_QOS, SpinThread, stamp_to_s
 from aerial_manip_ros.nodes.graph import Graph
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "twin.yaml"
@@ -77,7 +77,7 @@ def main() -> None:
                     hops.append(age)
 
             monitor.create_subscription(PoseStamped, "one_hop", on_hop, SENSOR_QOS)
-            spinner = Spinner(monitor)
+            spinner = SpinThread(monitor)
             publisher = subprocess.Popen([sys.executable, "-c", PUBLISHER], env=dict(os.environ))
             cpu0 = {n: cpu_seconds(p.pid) for n, p in graph.processes.items()}
             t0 = time.monotonic()

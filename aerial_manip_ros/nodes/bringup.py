@@ -26,7 +26,6 @@ import numpy as np
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -39,6 +38,7 @@ from ..core.trajectory import MissionTrajectory
 from .common import (
     REALTIME_SWITCH_INTERVAL_S,
     SENSOR_QOS,
+    SpinThread,
     install_stop_signals,
     resolve_config_path,
 )
@@ -114,20 +114,6 @@ class Monitor(Node):
             if time.monotonic() > deadline:
                 raise RuntimeError(f"no message on {missing} within {timeout_s} s")
             time.sleep(0.05)
-
-
-class Spinner:
-    """Spins nodes in a background thread (the main thread makes the service calls)."""
-
-    def __init__(self, *nodes: Node) -> None:
-        self.executor = SingleThreadedExecutor()
-        for node in nodes:
-            self.executor.add_node(node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self.executor.shutdown(timeout_sec=2.0)
 
 
 COUNTERS = {"odometry": ("mocap: odometry", "accepted"),
@@ -262,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         duration = args.duration or max(30.0, MissionTrajectory(mission,
                                                                 np.zeros(3)).duration_s)
         monitor = Monitor()
-        spinner = Spinner(monitor)
+        spinner = SpinThread(monitor, name="monitor")
         bag = start_recorder(graph, monitor) if not args.no_bag else None
         flight = fly(graph, monitor, duration, progress=print)
     except KeyboardInterrupt:

@@ -4,6 +4,12 @@ A node module defines a ``Node`` subclass whose constructor takes its parameters
 :class:`~.ros_params.ParamBinding` and a ``main(args=None)`` that calls :func:`run_node`. An
 invalid parameter stops the node at start-up with one line naming it (exit status 2); Ctrl-C
 and SIGTERM close it cleanly (its ``close()`` stops its drivers), exit status 0.
+
+Executors are chosen here, for every process: :func:`make_executor` builds rclpy's
+EventsExecutor (C++, about a third of the CPU per callback of the SingleThreadedExecutor on a
+small machine) unless the node's ``executor`` parameter says ``single_threaded``; either is
+driven by :func:`spin_until_shutdown` (a ``spin_once`` loop: the EventsExecutor's ``spin()``
+does not deliver here) or, beside a main thread that does other work, by :class:`SpinThread`.
 """
 
 from __future__ import annotations
@@ -14,12 +20,15 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.context import Context
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -30,6 +39,7 @@ from rclpy.qos import (
 )
 
 from ..core.errors import ConfigError
+from ..core.params import param
 
 SENSOR_QOS = qos_profile_sensor_data
 """Sensor streams (MOCAP poses, odometry, joint states): best effort, newest first."""
@@ -147,6 +157,70 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
+EXECUTORS = ("events", "single_threaded")
+"""The executors a node may run on (parameter ``executor``)."""
+
+SPIN_PERIOD_S = 0.1
+"""Longest wait of one ``spin_once``: how soon a spin loop sees a stop or a shutdown."""
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """Parameters of the process around a node, declared by :func:`run_node` on every node."""
+
+    executor: str = param("events", choices=EXECUTORS, read_only=True, description=(
+        "rclpy executor of the node's callbacks: events (rclpy.experimental.EventsExecutor, "
+        "C++) or single_threaded (rclpy's SingleThreadedExecutor, the fallback)"))
+
+
+PROCESS_PARAMETERS = frozenset(f.name for f in fields(ProcessConfig))
+"""Declared by :func:`run_node` after the node is built: a node's own check of undeclared
+parameters lets them pass."""
+
+
+def make_executor(kind: str = "events", context: Context | None = None) -> Executor:
+    """A new executor of ``kind`` (one of :data:`EXECUTORS`)."""
+    if kind == "events":
+        return EventsExecutor(context=context)
+    if kind == "single_threaded":
+        return SingleThreadedExecutor(context=context)
+    raise ConfigError("executor", kind, f"must be one of {', '.join(EXECUTORS)}")
+
+
+def spin_until_shutdown(executor: Executor, stop: threading.Event | None = None,
+                        context: Context | None = None) -> None:
+    """Run ``executor``'s callbacks until the context shuts down (or ``stop`` is set)."""
+    context = context or rclpy.get_default_context()
+    while context.ok() and not (stop is not None and stop.is_set()):
+        executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+
+
+class SpinThread:
+    """``nodes`` served by an executor of their own in a background thread (for a main thread
+    that does other work, or callbacks that must not wait behind others); :meth:`stop` ends the
+    thread and the executor."""
+
+    def __init__(self, *nodes: Node, kind: str = "events", name: str = "spin") -> None:
+        self.executor = make_executor(kind)
+        for node in nodes:
+            self.executor.add_node(node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            spin_until_shutdown(self.executor, self._stop)
+        except ExternalShutdownException:
+            pass
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout_s)
+        if not self._thread.is_alive():
+            self.executor.shutdown(timeout_sec=timeout_s)
+
+
 class NodeStartupError(RuntimeError):
     """The node cannot start (a device missing, a driver refusing): exit status 1."""
 
@@ -155,15 +229,26 @@ _stop_requested = threading.Event()
 
 
 def _interrupt(signum: int, frame: object) -> None:
+    # only the first signal interrupts: a terminal's Ctrl-C and a launcher both send SIGINT,
+    # and the second must not land in the clean-up the first one started
+    if _stop_requested.is_set():
+        return
     _stop_requested.set()
     raise KeyboardInterrupt
 
 
 def install_stop_signals() -> None:
     """SIGINT (Ctrl-C) and SIGTERM (systemd, a launcher, `kill`) raise KeyboardInterrupt in the
-    main thread — also when the process was started with SIGINT ignored (a background job)."""
+    main thread once — also when the process was started with SIGINT ignored (a background
+    job); later ones are ignored while the process stops."""
+    _stop_requested.clear()
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
+
+
+def stop_requested() -> bool:
+    """A stop signal has arrived."""
+    return _stop_requested.is_set()
 
 
 def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
@@ -172,6 +257,8 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
     Returns the exit status: 0 after a clean stop, 1 when it cannot start, 2 when the
     parameters are invalid.
     """
+    from .ros_params import ParamBinding  # (ros_params imports this module)
+
     rclpy.init(args=args)
     install_stop_signals()
     # a thread woken for a deadline (a 200 Hz sender, the bus cycle) gets the GIL within
@@ -181,11 +268,10 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
     code = 0
     try:
         node = factory()
-        # single-threaded: the cheapest of rclpy's executors that stops on Ctrl-C (the
-        # experimental EventsExecutor does not); nodes run their own loops in threads
-        executor = SingleThreadedExecutor()
+        process: ProcessConfig = ParamBinding(node, ProcessConfig).config
+        executor = make_executor(process.executor)
         executor.add_node(node)
-        executor.spin()
+        spin_until_shutdown(executor)
     except ConfigError as err:
         print(f"[{name}] invalid parameter: {err}", file=sys.stderr, flush=True)
         code = 2

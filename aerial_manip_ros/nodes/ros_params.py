@@ -43,6 +43,7 @@ from rclpy.parameter import Parameter
 
 from ..core.errors import ConfigError
 from ..core.params import ParamSpec, _is_section, _strip_optional, constraints, load
+from .common import PROCESS_PARAMETERS
 
 _NAMES = "names"
 # parameters every rclpy node declares itself
@@ -281,6 +282,7 @@ class ParamBinding:
         declared = set(self._node._parameters)  # noqa: SLF001 (rclpy has no public list)
         overrides = getattr(self._node, "_parameter_overrides", {})
         unknown = sorted(n for n in overrides if n not in declared and n not in _BUILTIN
+                         and n not in PROCESS_PARAMETERS
                          and not n.startswith("qos_overrides."))
         if unknown:
             raise ConfigError(unknown[0], overrides[unknown[0]].value,

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 import numpy as np
 from geometry_msgs.msg import QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from std_srvs.srv import Trigger
@@ -50,6 +49,7 @@ from .common import (
     WARN,
     Diagnostics,
     RateMeter,
+    SpinThread,
     ros_now_s,
     ros_to_monotonic_s,
     run_node,
@@ -141,20 +141,12 @@ class UavControllerNode(Node):
         for name, handler in (("arm", self._srv_arm), ("start_mission", self._srv_start),
                               ("land", self._srv_land), ("kill", self._srv_kill)):
             self._commands.create_service(Trigger, name, handler)
-        self._commands_executor = SingleThreadedExecutor()
-        self._commands_executor.add_node(self._commands)
-        threading.Thread(target=self._spin_commands, name="uav_commands", daemon=True).start()
+        self._commands_spin = SpinThread(self._commands, name="uav_commands")
         self.link.start()
         self._stop = threading.Event()
         self._loop = threading.Thread(target=self._run, name="uav_control", daemon=True)
         self._loop.start()
         Diagnostics(self, self._diagnostics)
-
-    def _spin_commands(self) -> None:
-        try:
-            self._commands_executor.spin()
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
 
     def _run(self) -> None:
         """The position loop on absolute deadlines (a late tick is caught up, never doubled)."""
@@ -398,7 +390,7 @@ class UavControllerNode(Node):
     def close(self) -> None:
         self._stop.set()
         self._loop.join(2.0)
-        self._commands_executor.shutdown(timeout_sec=2.0)
+        self._commands_spin.stop()
         self._commands.destroy_node()
         self.link.stop()
 

@@ -16,7 +16,8 @@ import yaml
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import Parameter
 
-from aerial_manip_ros.nodes.bringup import Monitor, Spinner
+from aerial_manip_ros.nodes.bringup import Monitor
+from aerial_manip_ros.nodes.common import SpinThread
 from aerial_manip_ros.nodes.graph import Graph
 
 pytestmark = [pytest.mark.slow, pytest.mark.twin, pytest.mark.ros]
@@ -82,7 +83,7 @@ def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(
     try:
         graph.start()
         monitor = Monitor()
-        spinner = Spinner(monitor)
+        spinner = SpinThread(monitor)
         wait_until(lambda: (monitor.diagnostic("mocap: odometry") or {}).get("message")
                    == "streaming", 60.0, "odometry", graph)
         monitor.wait_for(("reference/uav", "joint_states"), 30.0, graph)
