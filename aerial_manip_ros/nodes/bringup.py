@@ -35,7 +35,10 @@ from ..bags.bagio import BagError
 from ..bags.report import report
 from ..core.errors import ConfigError
 from ..core.trajectory import MissionTrajectory
+from .arm_controller_node import ArmControllerNodeConfig
 from .common import (
+    ERROR,
+    OK,
     REALTIME_SWITCH_INTERVAL_S,
     SENSOR_QOS,
     SpinThread,
@@ -44,20 +47,31 @@ from .common import (
 )
 from .graph import Graph, node_config
 from .reference_node import ReferenceNodeConfig, load_mission
+from .twin_node import TwinNodeConfig
+from .uav_controller_node import UavControllerNodeConfig
+from .verdict import FlightOutcome, judge
+
+MOCAP_RATE_HZ = 120.0
+"""The rig's MOCAP rate (OptiTrack), the nominal odometry rate without a twin."""
 
 
 class Monitor(Node):
-    """The bring-up's view of the graph: diagnostics, the references' arrival, the services."""
+    """The bring-up's view of the graph: diagnostics, the streams' first arrival, the services,
+    and what went wrong while it watched (:attr:`events`: a stopped bus, a failsafe)."""
+
+    STREAMS = (("joint_states", JointState), ("reference/uav", MultiDOFJointTrajectory),
+               ("reference/arm", JointTrajectory))
+    """Streams whose first message :meth:`wait_for` waits for (then it stops listening)."""
 
     def __init__(self) -> None:
         super().__init__("flight_monitor")
         self.latest: set[str] = set()
         self.diagnostics: dict[str, dict[str, Any]] = {}
+        self.events: list[str] = []
         self._lock = threading.Lock()
-        for topic, msg_type in (("joint_states", JointState),
-                                ("reference/uav", MultiDOFJointTrajectory),
-                                ("reference/arm", JointTrajectory)):
-            self.create_subscription(msg_type, topic, self._seen(topic), SENSOR_QOS)
+        self._streams = {topic: self.create_subscription(msg_type, topic, self._seen(topic),
+                                                         SENSOR_QOS)
+                         for topic, msg_type in self.STREAMS}
         self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 50)
         self.clients_ = {name: self.create_client(Trigger, name)
                          for name in ("arm", "start_mission", "land", "kill")}
@@ -73,10 +87,13 @@ class Monitor(Node):
         now = time.monotonic()
         with self._lock:
             for s in msg.status:
-                self.diagnostics[s.name] = {"level": s.level[0] if isinstance(s.level, bytes)
-                                            else int(s.level), "message": s.message,
-                                            "received_s": now,
-                                            **{kv.key: kv.value for kv in s.values}}
+                values = {"level": s.level[0] if isinstance(s.level, bytes) else int(s.level),
+                          "message": s.message, "received_s": now,
+                          **{kv.key: kv.value for kv in s.values}}
+                self.diagnostics[s.name] = values
+                event = _event(s.name, values)
+                if event is not None and event not in self.events:
+                    self.events.append(event)
 
     def diagnostic(self, suffix: str) -> dict[str, Any] | None:
         """The newest status whose name ends with ``suffix`` (e.g. "twin: px4")."""
@@ -103,6 +120,7 @@ class Monitor(Node):
 
     def wait_for(self, topics: tuple[str, ...], timeout_s: float, graph: Graph | None = None
                  ) -> None:
+        """Wait until each of ``topics`` (of :attr:`STREAMS`) has delivered a message."""
         deadline = time.monotonic() + timeout_s
         while True:
             with self._lock:
@@ -116,38 +134,89 @@ class Monitor(Node):
             time.sleep(0.05)
 
 
+def _event(name: str, values: dict[str, Any]) -> str | None:
+    """What a status says went wrong, in words (None: nothing the verdict counts)."""
+    if name.endswith("twin: px4") and values.get("failsafe", "none") != "none":
+        return f"PX4 failsafe ({values['failsafe']}, mode {values['message']})"
+    if name.endswith("arm_controller: bus") and values["level"] >= ERROR:
+        return f"arm bus: {values['message']}"
+    if name.endswith("uav_controller: controller") and values["message"].startswith(
+            "failsafe"):
+        return f"UAV controller {values['message']}"
+    return None
+
+
 COUNTERS = {"odometry": ("mocap: odometry", "accepted"),
             "joint_states": ("arm_controller: bus", "cycles"),
             "px4_setpoints": ("twin: px4", "setpoints_received")}
 """Rates of the flight from the nodes' own counters in their diagnostics: (status, key)."""
 
+READY_TIMEOUT_S = 15.0
+"""How long ``arm`` may wait for fresh odometry, a valid reference and PX4."""
 
-def fly(graph: Graph, monitor: Monitor, duration_s: float, progress=print) -> dict[str, Any]:
+_RETRYABLE = ("odometry is not fresh", "no heartbeat from PX4", "no UAV reference received")
+"""Refusals of ``arm`` that a moment can cure (besides a reference that is too old)."""
+
+
+def _retryable(refusal: str) -> bool:
+    return refusal.startswith(_RETRYABLE) or (refusal.startswith("UAV reference is")
+                                              and refusal.endswith(" s old"))
+
+
+def readiness(monitor: Monitor, max_odometry_age_s: float, max_reference_age_s: float
+              ) -> list[str]:
+    """The conditions for ``arm`` that the UAV controller's diagnostics say are not met."""
+    link = monitor.diagnostic("uav_controller: px4_link")
+    controller = monitor.diagnostic("uav_controller: controller") or {}
+    missing = []
+    if link is None or link["level"] != OK:
+        missing.append("PX4 alive" + (f" ({link['message']})" if link else ""))
+    odometry_age = float(controller.get("odometry_age_s", "inf"))
+    if not odometry_age <= max_odometry_age_s:
+        missing.append(f"odometry fresh ({odometry_age:.3f} s old, limit "
+                       f"{max_odometry_age_s} s)")
+    reference_age = float(controller.get("reference_age_s", "inf"))
+    if not reference_age <= max_reference_age_s:
+        missing.append(f"UAV reference valid and fresh ({reference_age:.3f} s old, limit "
+                       f"{max_reference_age_s} s)")
+    return missing
+
+
+def arm_when_ready(graph: Graph, monitor: Monitor, max_odometry_age_s: float,
+                   max_reference_age_s: float, timeout_s: float = READY_TIMEOUT_S) -> str:
+    """Wait (at most ``timeout_s``) until the controller reports fresh odometry, a fresh
+    reference and PX4 alive, then ``arm``, again while it is refused for freshness; the answer
+    of the ``arm`` that succeeded, RuntimeError naming what was never ready."""
+    deadline = time.monotonic() + timeout_s
+    refusal = ""
+    while True:
+        graph.check()
+        missing = readiness(monitor, max_odometry_age_s, max_reference_age_s)
+        if not missing:
+            answer = monitor.call("arm")
+            if answer.success:
+                return answer.message
+            refusal = answer.message
+            if not _retryable(refusal):
+                raise RuntimeError(f"arm refused: {refusal}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"not ready to arm within {timeout_s} s: "
+                               + "; ".join(missing or [f"arm refused: {refusal}"]))
+        time.sleep(0.2)
+
+
+def fly(graph: Graph, monitor: Monitor, duration_s: float, max_odometry_age_s: float,
+        max_reference_age_s: float, progress=print) -> dict[str, Any]:
     """Arm, start the mission, fly ``duration_s`` from its start, land; the flight's figures
     of merit (rates over the flight, setpoint sample ages)."""
-    monitor.wait_for(("joint_states", "reference/uav", "reference/arm"), 60.0, graph)
-    deadline = time.monotonic() + 30.0
-    while (monitor.diagnostic("mocap: odometry") or {}).get("message") != "streaming":
-        graph.check()
-        if time.monotonic() > deadline:
-            raise RuntimeError("the mocap node reports no odometry stream")
-        time.sleep(0.1)
-    deadline = time.monotonic() + 30.0
-    while True:  # the controller itself sees both streams (discovery can take seconds)
-        status = monitor.diagnostic("uav_controller: controller") or {}
-        if max(float(status.get("odometry_age_s", "inf")),
-               float(status.get("reference_age_s", "inf"))) < 0.5:
-            break
-        graph.check()
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"the UAV controller lacks odometry or a reference: {status}")
-        time.sleep(0.1)
-    time.sleep(1.0)  # let the filters settle on the stream
-    for service in ("arm", "start_mission"):
-        answer = monitor.call(service)
-        if not answer.success:
-            raise RuntimeError(f"{service} refused: {answer.message}")
-        progress(f"{service}: {answer.message}")
+    monitor.wait_for(tuple(topic for topic, _ in Monitor.STREAMS), 60.0, graph)
+    for subscription in monitor._streams.values():  # seen: the verdict needs them no more
+        monitor.destroy_subscription(subscription)
+    progress(f"arm: {arm_when_ready(graph, monitor, max_odometry_age_s, max_reference_age_s)}")
+    answer = monitor.call("start_mission")
+    if not answer.success:
+        raise RuntimeError(f"start_mission refused: {answer.message}")
+    progress(f"start_mission: {answer.message}")
     t0 = time.monotonic()
     start = {k: _counter(monitor, *v) for k, v in COUNTERS.items()}
     while (elapsed := time.monotonic() - t0) < duration_s:
@@ -166,8 +235,8 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, progress=print) -> di
             break
         time.sleep(0.25)
     rates = {k: (end[k][1] - start[k][1]) / (end[k][0] - start[k][0])
-             for k in COUNTERS if start[k] is not None and end[k] is not None
-             and end[k][0] > start[k][0]}
+             if start[k] is not None and end[k] is not None and end[k][0] > start[k][0]
+             else 0.0 for k in COUNTERS}
     return {"rates_hz": rates,
             "setpoint_sample_age_ms": {k: float(controller[f"sample_age_{k}_ms"])
                                        for k in ("p50", "p99")
@@ -233,10 +302,16 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     graph = None
     spinner = None
+    bag = None
+    flight: dict[str, Any] = {"rates_hz": {}}
+    events: list[str] = []
     try:
         ref_cfg: ReferenceNodeConfig = node_config(ReferenceNodeConfig, "reference", files,
                                                    args.namespace)
+        uav_cfg: UavControllerNodeConfig = node_config(UavControllerNodeConfig,
+                                                       "uav_controller", files, args.namespace)
         graph = Graph(files, out, args.namespace)
+        nominal = nominal_rates_hz(graph, files, args.namespace, ref_cfg, uav_cfg)
         print(f"starting {', '.join(graph.nodes)} (logs in {out / 'logs'})")
         graph.start()
         if not args.fly:
@@ -250,41 +325,64 @@ def main(argv: list[str] | None = None) -> int:
         monitor = Monitor()
         spinner = SpinThread(monitor, name="monitor")
         bag = start_recorder(graph, monitor) if not args.no_bag else None
-        flight = fly(graph, monitor, duration, progress=print)
+        flight = fly(graph, monitor, duration, uav_cfg.arm_max_odometry_age_s,
+                     uav_cfg.reference_timeout_s, progress=print)
     except KeyboardInterrupt:
-        return 0
-    except (ConfigError, RuntimeError) as err:
+        return 130 if args.fly else 0
+    except ConfigError as err:
         print(f"aerial-manip-bringup: {err}", file=sys.stderr)
-        return 1
+        return 2
+    except RuntimeError as err:
+        print(f"aerial-manip-bringup: {err}", file=sys.stderr)
+        events.append(str(err).splitlines()[0])
     finally:
         if spinner is not None:
             spinner.stop()
+            events[:0] = monitor.events
         if graph is not None:
             codes = graph.stop()  # the recorder closes the bag
-            bad = {k: v for k, v in codes.items() if v not in (0, -2)}
+            bad = {k: v for k, v in codes.items() if v != 0}
             if bad:
-                print(f"nodes that did not exit cleanly: {bad}", file=sys.stderr)
+                events.append(f"nodes that did not exit cleanly: {bad}")
         rclpy.try_shutdown()
     result = {"scenario": ref_cfg.ee_reference.scenario_file, "case": ref_cfg.ee_reference.case,
-              "flight_s": duration, **flight}
+              "flight_s": duration, **flight, "events": events}
+    rates = {k: (v, nominal[k]) for k, v in flight["rates_hz"].items()}
+    metrics = None
     if bag is not None:
         try:
             flown = report(bag, out, files, args.namespace, not args.no_figures,
                            "Example 2 flown by the ROS graph against the twin", duration)
         except BagError as err:
             print(f"aerial-manip-bringup: the flight's bag: {err}", file=sys.stderr)
-            return 1
-        result.update(bag=str(bag), metrics=flown["metrics"], bag_rates_hz=flown["rates_hz"],
-                      figures=flown.get("figures", []))
-        m = flown["metrics"]
-        print(f"EE RMSE after take-off {100 * m['ee_rmse_after_takeoff_m']:.2f} cm, "
-              f"min UAV-obstacle distance {m['min_obstacle_distance_m']:.3f} m")
+            events.append(f"the flight's bag: {err}")
+        else:
+            metrics = flown["metrics"]
+            result.update(bag=str(bag), metrics=metrics, bag_rates_hz=flown["rates_hz"],
+                          figures=flown.get("figures", []))
+            rates.update({f"bag {k}": (v, nominal[f"bag {k}"])
+                          for k, v in flown["rates_hz"].items() if f"bag {k}" in nominal})
+    verdict = judge(FlightOutcome(rates, metrics, events, require_metrics=bag is not None))
+    result["verdict"] = {"passed": verdict.passed, "failures": list(verdict.failures)}
     (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
-    print("rates " + ", ".join(f"{k} {v:.1f} Hz" for k, v in flight["rates_hz"].items()))
     print(f"results: {out / 'metrics.json'}"
-          + (f", {out / 'report.md'}, {len(result['figures'])} figures; the bag: {bag} "
-             "(aerial-manip-report, aerial-manip-play)" if bag is not None else ""))
-    return 0
+          + (f", {out / 'report.md'}, {len(result.get('figures', []))} figures; the bag: {bag} "
+             "(aerial-manip-report, aerial-manip-play)" if metrics is not None else ""))
+    print(verdict.line, flush=True)
+    return 0 if verdict.passed else 1
+
+
+def nominal_rates_hz(graph: Graph, files: list[Path], namespace: str,
+                     ref_cfg: ReferenceNodeConfig, uav_cfg: UavControllerNodeConfig
+                     ) -> dict[str, float]:
+    """The rate each stream of the verdict should have (Hz), from the nodes' parameters: the
+    counters of :data:`COUNTERS` and the recorded streams (``bag <topic>``)."""
+    arm_hz = node_config(ArmControllerNodeConfig, "arm_controller", files, namespace).rate_hz
+    mocap_hz = (node_config(TwinNodeConfig, "twin", files, namespace).mocap.rate_hz
+                if graph.has_twin else MOCAP_RATE_HZ)
+    return {"odometry": mocap_hz, "joint_states": arm_hz, "px4_setpoints": uav_cfg.rate_hz,
+            "bag odom": mocap_hz, "bag joint_states": arm_hz, "bag reference/uav": ref_cfg.rate_hz,
+            "bag setpoint/thrust": uav_cfg.rate_hz / uav_cfg.log_every_n_ticks}
 
 
 if __name__ == "__main__":
