@@ -39,10 +39,9 @@ from .arm_controller_node import ArmControllerNodeConfig
 from .common import (
     ERROR,
     OK,
-    REALTIME_SWITCH_INTERVAL_S,
     SENSOR_QOS,
     SpinThread,
-    install_stop_signals,
+    init_process,
     resolve_config_path,
 )
 from .graph import Graph, node_config
@@ -297,9 +296,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"aerial-manip-bringup: {err}", file=sys.stderr)
         return 2
     out = Path(args.out)
-    rclpy.init(args=["--ros-args", "-r", f"__ns:={args.namespace}"] if args.namespace else [])
-    install_stop_signals()
-    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+    init_process(["--ros-args", "-r", f"__ns:={args.namespace}"] if args.namespace else [])
     graph = None
     spinner = None
     bag = None

@@ -37,6 +37,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
     qos_profile_sensor_data,
 )
+from rclpy.signals import SignalHandlerOptions
 
 from ..core.errors import ConfigError
 from ..core.params import param
@@ -230,7 +231,10 @@ _stop_requested = threading.Event()
 
 def _interrupt(signum: int, frame: object) -> None:
     # only the first signal interrupts: a terminal's Ctrl-C and a launcher both send SIGINT,
-    # and the second must not land in the clean-up the first one started
+    # and the second must not land in the clean-up the first one started, nor kill the
+    # interpreter once it has restored the default handlers on its way out
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if _stop_requested.is_set():
         return
     _stop_requested.set()
@@ -240,7 +244,7 @@ def _interrupt(signum: int, frame: object) -> None:
 def install_stop_signals() -> None:
     """SIGINT (Ctrl-C) and SIGTERM (systemd, a launcher, `kill`) raise KeyboardInterrupt in the
     main thread once — also when the process was started with SIGINT ignored (a background
-    job); later ones are ignored while the process stops."""
+    job); from then on both are ignored while the process stops."""
     _stop_requested.clear()
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
@@ -251,6 +255,17 @@ def stop_requested() -> bool:
     return _stop_requested.is_set()
 
 
+def init_process(args: Sequence[str] | None = None) -> None:
+    """Init rclpy for a process of the graph: the stop signals are this module's alone (rclpy's
+    own handlers, restored at its shutdown, would let a late second Ctrl-C kill the process
+    in its clean-up)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    install_stop_signals()
+    # a thread woken for a deadline (a 200 Hz sender, the bus cycle) gets the GIL within
+    # 0.5 ms instead of Python's default 5 ms
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+
+
 def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, build the node, spin until Ctrl-C/SIGTERM, close it, shut down.
 
@@ -259,11 +274,7 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
     """
     from .ros_params import ParamBinding  # (ros_params imports this module)
 
-    rclpy.init(args=args)
-    install_stop_signals()
-    # a thread woken for a deadline (a 200 Hz sender, the bus cycle) gets the GIL within
-    # 0.5 ms instead of Python's default 5 ms
-    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+    init_process(args)
     node = None
     code = 0
     try:

@@ -292,12 +292,16 @@ def recorder_command(*args: str) -> list[str]:
 
 
 @pytest.mark.flaky(reruns=2)
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_recorder_process_stopped_mid_write_leaves_a_readable_bag(sig, ros, tmp_path):
+@pytest.mark.parametrize("executor", ["events", "single_threaded"])
+@pytest.mark.parametrize("sigs", [(signal.SIGINT,), (signal.SIGTERM,),
+                                  (signal.SIGINT, signal.SIGINT)],
+                         ids=["SIGINT", "SIGTERM", "SIGINT-twice"])
+def test_recorder_process_stopped_mid_write_leaves_a_readable_bag(sigs, executor, ros,
+                                                                   tmp_path):
     path = tmp_path / "bag"
     proc = subprocess.Popen(
         recorder_command("-p", f"bag_path:={path}", "-p", "topics:=['test/stream']",
-                         "-p", "discovery_period_s:=0.1"),
+                         "-p", "discovery_period_s:=0.1", "-p", f"executor:={executor}"),
         env=dict(os.environ), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True)
     try:
@@ -318,7 +322,9 @@ def test_recorder_process_stopped_mid_write_leaves_a_readable_bag(sig, ros, tmp_
                 time.sleep(max(0.0, t_next - time.monotonic()))
                 i += 1
             last = i
-            proc.send_signal(sig)
+            for sig in sigs:  # a terminal's Ctrl-C and a launcher's both reach the node
+                proc.send_signal(sig)
+                time.sleep(0.05)
         _, stderr = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:
