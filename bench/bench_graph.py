@@ -1,50 +1,85 @@
-"""The whole graph against the twin: sample age behind each setpoint, one-hop latency, CPU.
+"""The demo graph against the twin: CPU per process, where it goes, sample ages, rates.
 
-Starts the graph of ``config/twin.yaml`` as separate processes (as ``make demo`` does), flies
-Example 2 for ``--duration`` seconds (30 by default) and prints:
+Starts the graph of ``config/twin.yaml`` as separate processes with the recorder (as
+``make demo`` does), flies Example 2 for ``--duration`` seconds (30 by default) and prints:
 
-- the age of the MOCAP sample behind each setpoint when the PX4 link sends it (capture stamp
-  in the twin → MAVLink send in uav_controller: twin → mocap → uav_controller, p50 and p99),
-  next to a bare rclpy one-hop latency measured in the same run (a PoseStamped publisher in a
-  process of its own at 120 Hz, stamped at publication, received here);
-- the rates of odometry, of the setpoints arriving at the PX4 emulator and of the joint states
-  over the flight (aims: ≥ 118 Hz, ≥ 198 Hz, ≥ 99 Hz);
-- the CPU use of each node process over the flight (% of one core, from /proc).
+- the CPU of each process over the flight (% of one core, from /proc), the four rig nodes'
+  sum next to its aim (35 %) and the whole demo graph's (twin, four nodes, recorder: 90 %);
+- beside it, measured in the same run, a bare rclpy publisher process and subscriber process
+  (the EventsExecutor, callbacks that do nothing) carrying the rig nodes' message load: every
+  topic the four nodes publish at its rate, received as many times as the graph receives it —
+  the floor of what ROS itself costs at that load in Python;
+- where the time goes in each node: the functions holding most samples of a sampling
+  profiler (py-spy, non-blocking, only threads holding the GIL — Python's own work, not the
+  waits — at ``--profile-hz`` per process; ``--no-profile`` to skip), inclusive and self, in
+  % of the node's samples;
+- the age of the MOCAP sample behind each setpoint when the PX4 link sends it (p50, p99)
+  and the rates of odometry, setpoints at the PX4 emulator and joint states over the flight.
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import os
+import shutil
+import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import rclpy
-from geometry_msgs.msg import PoseStamped
 
-from aerial_manip_ros.nodes.bringup import Monitor, fly
-from aerial_manip_ros.nodes.common import SENSOR_QOS, SpinThread, stamp_to_s
+from aerial_manip_ros.nodes.bringup import Monitor, fly, start_recorder
+from aerial_manip_ros.nodes.common import SpinThread, init_process
 from aerial_manip_ros.nodes.graph import Graph
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "twin.yaml"
+RIG_NODES = ("mocap", "arm_controller", "reference", "uav_controller")
+AIM_RIG_PCT, AIM_GRAPH_PCT = 35.0, 90.0
 
-PUBLISHER = """
-import time, rclpy
+RIG_LOAD = (  # topic, message type, rate (Hz), subscriptions in the graph's rig nodes
+    ("odom", "nav_msgs.msg.Odometry", 120.0, 2),
+    ("joint_states", "sensor_msgs.msg.JointState", 100.0, 1),
+    ("reference/uav", "trajectory_msgs.msg.MultiDOFJointTrajectory", 100.0, 1),
+    ("reference/arm", "trajectory_msgs.msg.JointTrajectory", 100.0, 1),
+    ("reference/ee_desired", "geometry_msgs.msg.PointStamped", 50.0, 0),
+    ("setpoint/attitude", "geometry_msgs.msg.QuaternionStamped", 50.0, 0),
+    ("setpoint/thrust", "geometry_msgs.msg.WrenchStamped", 50.0, 0),
+    ("mocap/pose", "geometry_msgs.msg.PoseStamped", 0.0, 1),  # the twin publishes it
+)
+"""The rig nodes' message load (message budget, doc/message_budget.md)."""
+
+BARE = """
+import importlib, sys, time
+from aerial_manip_ros.nodes.common import (SENSOR_QOS, init_process, make_executor,
+                                           spin_until_shutdown, stop_requested)
 from rclpy.node import Node
-from geometry_msgs.msg import PoseStamped
-from aerial_manip_ros.nodes.common import SENSOR_QOS, install_stop_signals
-rclpy.init(); install_stop_signals()
-node = Node("one_hop_publisher"); pub = node.create_publisher(PoseStamped, "one_hop", SENSOR_QOS)
-deadline = time.monotonic()
+load = [(t, getattr(importlib.import_module(m.rsplit(".", 1)[0]), m.rsplit(".", 1)[1]), r, n)
+        for t, m, r, n in {load!r}]
+init_process()
+node = Node("bare_" + sys.argv[1])
 try:
-    while True:
-        msg = PoseStamped(); msg.header.stamp = node.get_clock().now().to_msg(); pub.publish(msg)
-        deadline += 1 / 120; time.sleep(max(0.0, deadline - time.monotonic()))
+    if sys.argv[1] == "publisher":
+        pubs = [(node.create_publisher(cls, "bare/" + t, SENSOR_QOS), cls, 1.0 / r)
+                for t, cls, r, _ in load if r > 0]
+        due = [time.monotonic()] * len(pubs)
+        while True:
+            now = time.monotonic()
+            for i, (pub, cls, period) in enumerate(pubs):
+                if now >= due[i]:
+                    pub.publish(cls())
+                    due[i] += period
+            time.sleep(max(0.0, min(due) - time.monotonic()))
+    else:
+        for t, cls, r, n in load:
+            for _ in range(n if r > 0 else 0):
+                node.create_subscription(cls, "bare/" + t, lambda msg: None, SENSOR_QOS)
+        executor = make_executor("events")
+        executor.add_node(node)
+        spin_until_shutdown(executor)
 except KeyboardInterrupt:
     pass
 """
@@ -55,57 +90,118 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def main() -> None:
+def _function(frame: str) -> str:
+    """``name (module.py)`` of a py-spy frame ``name (/path/module.py:line)``."""
+    name, _, where = frame.partition(" (")
+    return f"{name} ({where.rsplit('/', 1)[-1].split(':')[0].rstrip(')')})" if where else name
+
+
+def profile(raw: Path, top: int) -> list[tuple[str, float, float]]:
+    """(function, inclusive %, self %) of the ``top`` functions of a py-spy raw profile."""
+    inclusive: collections.Counter[str] = collections.Counter()
+    own: collections.Counter[str] = collections.Counter()
+    total = 0
+    for line in raw.read_text().splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack or not count.isdigit():
+            continue
+        n = int(count)
+        frames = [_function(f) for f in stack.split(";")]
+        total += n
+        for f in set(frames):
+            inclusive[f] += n
+        if frames:
+            own[frames[-1]] += n
+    if not total:
+        return []
+    return [(f, 100 * inclusive[f] / total, 100 * own[f] / total)
+            for f, _ in own.most_common(top)]
+
+
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=30.0, help="flight, s")
+    parser.add_argument("--no-profile", action="store_true", help="no py-spy profiles")
+    parser.add_argument("--profile-hz", type=int, default=50, help="py-spy samples per second")
+    parser.add_argument("--top", type=int, default=6, help="functions per node profile")
     args = parser.parse_args()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init()
-    hops: list[float] = []
-    lock = threading.Lock()
+    py_spy = shutil.which("py-spy", path=str(Path(sys.executable).parent)) or \
+        shutil.which("py-spy")
+    init_process()
     with tempfile.TemporaryDirectory() as tmp:
-        graph = Graph([CONFIG], Path(tmp))
-        publisher = None
+        out = Path(tmp)
+        graph = Graph([CONFIG], out)
+        bare: dict[str, subprocess.Popen] = {}
+        spies: dict[str, subprocess.Popen] = {}
         spinner = None
         try:
             graph.start()
             monitor = Monitor()
+            spinner = SpinThread(monitor, name="monitor")
+            start_recorder(graph, monitor)
+            for role in ("publisher", "subscriber"):
+                bare[role] = subprocess.Popen([sys.executable, "-c", BARE.format(
+                    load=RIG_LOAD), role], env=dict(os.environ))
+            procs = {**{n: p.pid for n, p in graph.processes.items()},
+                     **{f"bare {r}": p.pid for r, p in bare.items()},
+                     "bench (monitor)": os.getpid()}
+            if py_spy and not args.no_profile:
+                for name, process in graph.processes.items():
+                    spies[name] = subprocess.Popen(
+                        [py_spy, "record", "--nonblocking", "--gil", "-r",
+                         str(args.profile_hz), "-f", "raw", "-o", str(out / f"{name}.prof"),
+                         "-p", str(process.pid)],
+                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            flight = {}
 
-            def on_hop(msg: PoseStamped) -> None:
-                age = monitor.get_clock().now().nanoseconds * 1e-9 - stamp_to_s(msg.header.stamp)
-                with lock:
-                    hops.append(age)
+            def measure_from_here() -> None:
+                flight["cpu0"] = {n: cpu_seconds(pid) for n, pid in procs.items()}
+                flight["t0"] = time.monotonic()
 
-            monitor.create_subscription(PoseStamped, "one_hop", on_hop, SENSOR_QOS)
-            spinner = SpinThread(monitor)
-            publisher = subprocess.Popen([sys.executable, "-c", PUBLISHER], env=dict(os.environ))
-            cpu0 = {n: cpu_seconds(p.pid) for n, p in graph.processes.items()}
-            t0 = time.monotonic()
-            with lock:
-                hops.clear()
-            flight = fly(graph, monitor, args.duration, progress=lambda *a, **k: None)
-            span = time.monotonic() - t0
-            cpu = {n: 100 * (cpu_seconds(p.pid) - cpu0[n]) / span
-                   for n, p in graph.processes.items() if p.poll() is None}
+            result = fly(graph, monitor, args.duration, 0.15, 0.3,
+                         progress=lambda *a, **k: None, on_start=measure_from_here)
+            span = time.monotonic() - flight["t0"]
+            cpu = {n: 100 * (cpu_seconds(pid) - flight["cpu0"][n]) / span
+                   for n, pid in procs.items()}
+            for spy in spies.values():
+                spy.send_signal(signal.SIGINT)
+            for spy in spies.values():
+                spy.wait(30)
+            profiles = {n: profile(out / f"{n}.prof", args.top) for n in spies
+                        if (out / f"{n}.prof").exists()}
         finally:
-            if publisher is not None:
-                publisher.send_signal(2)
-                publisher.wait(10)
+            for process in [*bare.values(), *spies.values()]:
+                if process.poll() is None:
+                    process.send_signal(signal.SIGINT)
+                    process.wait(10)
             if spinner is not None:
                 spinner.stop()
             graph.stop()
             rclpy.try_shutdown()
-    hop_ms = 1e3 * np.array(hops)
-    ages = flight["setpoint_sample_age_ms"]
-    print(f"flight of {args.duration:.0f} s, {os.cpu_count()} cores")
-    print(f"MOCAP sample age at the setpoint's send: p50 {ages.get('p50', float('nan')):.1f} ms, "
-          f"p99 {ages.get('p99', float('nan')):.1f} ms")
-    print(f"bare rclpy one hop (same run):           p50 {np.percentile(hop_ms, 50):.1f} ms, "
-          f"p99 {np.percentile(hop_ms, 99):.1f} ms ({hop_ms.size} messages)")
+    rig = sum(cpu[n] for n in RIG_NODES)
+    demo = rig + cpu["twin"] + cpu["recorder"]
+    bare_pct = cpu["bare publisher"] + cpu["bare subscriber"]
+    print(f"flight of {args.duration:.0f} s on {os.cpu_count()} cores")
+    print("CPU over the flight (% of one core):")
+    for name, pct in cpu.items():
+        print(f"  {name:18s} {pct:5.1f}")
+    print(f"  four rig nodes     {rig:5.1f}  (aim ≤ {AIM_RIG_PCT:.0f})")
+    print(f"  demo graph         {demo:5.1f}  (twin + rig nodes + recorder; aim ≤ "
+          f"{AIM_GRAPH_PCT:.0f})")
+    print(f"  bare rclpy pair    {bare_pct:5.1f}  (the rig nodes' message load, "
+          "callbacks doing nothing)")
+    ages = result["setpoint_sample_age_ms"]
+    print(f"MOCAP sample age at the setpoint's send: p50 {ages.get('p50', float('nan')):.1f} ms,"
+          f" p99 {ages.get('p99', float('nan')):.1f} ms")
     print("rates over the flight: " + ", ".join(f"{k} {v:.1f} Hz"
-                                               for k, v in flight["rates_hz"].items()))
-    print("CPU (% of one core): " + ", ".join(f"{k} {v:.0f}" for k, v in cpu.items()))
+                                               for k, v in result["rates_hz"].items()))
+    for name, rows in profiles.items():
+        print(f"where {name}'s time goes (py-spy, % of its samples: inclusive / self):")
+        for function, incl, own in rows:
+            print(f"  {incl:5.1f} / {own:5.1f}  {function}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -19,6 +19,7 @@ import shutil
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -205,9 +206,11 @@ def arm_when_ready(graph: Graph, monitor: Monitor, max_odometry_age_s: float,
 
 
 def fly(graph: Graph, monitor: Monitor, duration_s: float, max_odometry_age_s: float,
-        max_reference_age_s: float, progress=print) -> dict[str, Any]:
+        max_reference_age_s: float, progress=print,
+        on_start: Callable[[], None] | None = None) -> dict[str, Any]:
     """Arm, start the mission, fly ``duration_s`` from its start, land; the flight's figures
-    of merit (rates over the flight, setpoint sample ages)."""
+    of merit (rates over the flight, setpoint sample ages). ``on_start()`` is called at the
+    mission start (where a benchmark starts measuring)."""
     monitor.wait_for(tuple(topic for topic, _ in Monitor.STREAMS), 60.0, graph)
     for subscription in monitor._streams.values():  # seen: the verdict needs them no more
         monitor.destroy_subscription(subscription)
@@ -216,6 +219,8 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, max_odometry_age_s: f
     if not answer.success:
         raise RuntimeError(f"start_mission refused: {answer.message}")
     progress(f"start_mission: {answer.message}")
+    if on_start is not None:
+        on_start()
     t0 = time.monotonic()
     start = {k: _counter(monitor, *v) for k, v in COUNTERS.items()}
     while (elapsed := time.monotonic() - t0) < duration_s:

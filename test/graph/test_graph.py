@@ -16,40 +16,40 @@ import yaml
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import Parameter
 
-from aerial_manip_ros.nodes.bringup import Monitor
+from aerial_manip_ros.nodes.bringup import Monitor, arm_when_ready
 from aerial_manip_ros.nodes.common import SpinThread
 from aerial_manip_ros.nodes.graph import Graph
+from aerial_manip_ros.nodes.verdict import FlightGates
 
 pytestmark = [pytest.mark.slow, pytest.mark.twin, pytest.mark.ros]
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "twin.yaml"
 NOMINAL_HZ = {"odometry": 120.0, "px4_setpoints": 200.0, "joint_states": 100.0}
-R_SAFETY_M = 0.6  # r of the Example 2 obstacle in config/twin.yaml
-
-# Six real-time processes on two shared cores: a stall of the machine can starve the bus
-# emulator until the arm trips its safety limit (about one flight in four measured at the
-# end of the stop that built this). Such a flight is retried, never loosened.
+GATES = FlightGates()
 
 
-@pytest.mark.flaky(reruns=2)
 def test_the_graph_flies_example_2_against_the_twin(tmp_path):
     """≥ 30 s of Example 2 with MOCAP noise (σ = 1 mm, 0.5° in twin.yaml), the README's
-    command: EE RMSE after take-off ≤ 3 cm, UAV–obstacle distance > r, rates ≥ 90 %."""
+    command, recorded: its verdict PASS, with the gates of every flight (EE RMSE after
+    take-off ≤ 3 cm, the UAV outside r, every stream ≥ 95 % of its rate, clean exits)."""
     out = tmp_path / "flight"
     result = subprocess.run(
         [sys.executable, "-m", "aerial_manip_ros.nodes.bringup", "--fly", "--duration", "30",
          "--out", str(out), "--no-figures"], env=dict(os.environ), capture_output=True,
         text=True, timeout=240)
     print(result.stdout[-3000:], result.stderr[-3000:])
-    assert result.returncode == 0, result.stderr
-    assert "did not exit cleanly" not in result.stderr
+    verdict = result.stdout.strip().splitlines()[-1]
+    assert result.returncode == 0 and verdict.startswith("PASS: "), verdict
     report = json.loads((out / "metrics.json").read_text())
+    assert report["verdict"] == {"passed": True, "failures": []}
+    assert report["events"] == []
     metrics = report["metrics"]
     assert report["flight_s"] >= 30.0
-    assert metrics["ee_rmse_after_takeoff_m"] <= 0.03, metrics
-    assert metrics["min_obstacle_distance_m"] > R_SAFETY_M, metrics
+    assert metrics["ee_rmse_after_takeoff_m"] <= GATES.max_ee_rmse_m, metrics
+    assert metrics["min_obstacle_clearance_m"] > 0.0, metrics
     for stream, nominal in NOMINAL_HZ.items():
-        assert report["rates_hz"][stream] >= 0.9 * nominal, report["rates_hz"]
+        assert report["rates_hz"][stream] >= GATES.min_rate_fraction * nominal, report
+    assert report["bag_rates_hz"]["odom"] >= GATES.min_rate_fraction * NOMINAL_HZ["odometry"]
 
 
 def wait_until(predicate, timeout_s: float, what: str, graph: Graph | None = None) -> None:
@@ -75,7 +75,6 @@ def call(monitor: Monitor, client, request, timeout_s: float = 10.0):
     return future.result()
 
 
-@pytest.mark.flaky(reruns=1)
 def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(tmp_path):
     rclpy.init()
     graph = Graph([CONFIG], tmp_path / "graph")
@@ -121,8 +120,7 @@ def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(
         assert (monitor.diagnostic("twin: px4") or {}).get("armed") == "False", status
 
         # a MOCAP dropout mid-flight: a short one is ridden through, a long one lands
-        time.sleep(1.0)
-        assert monitor.call("arm").success
+        arm_when_ready(graph, monitor, max_odometry_age_s=0.15, max_reference_age_s=0.3)
         assert monitor.call("start_mission").success
         time.sleep(9.0)  # past the take-off
         assert px4_mode(monitor) == "OFFBOARD"
