@@ -190,10 +190,15 @@ def make_executor(kind: str = "events", context: Context | None = None) -> Execu
 
 def spin_until_shutdown(executor: Executor, stop: threading.Event | None = None,
                         context: Context | None = None) -> None:
-    """Run ``executor``'s callbacks until the context shuts down (or ``stop`` is set)."""
+    """Run ``executor``'s callbacks until the context shuts down, a stop signal arrives (see
+    :func:`install_stop_signals`) or ``stop`` is set."""
     context = context or rclpy.get_default_context()
-    while context.ok() and not (stop is not None and stop.is_set()):
-        executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+    try:
+        while context.ok() and not _stop_requested.is_set() and not (
+                stop is not None and stop.is_set()):
+            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
+    except ExternalShutdownException:  # the context shut down meanwhile
+        pass
 
 
 class SpinThread:
@@ -210,10 +215,7 @@ class SpinThread:
         self._thread.start()
 
     def _run(self) -> None:
-        try:
-            spin_until_shutdown(self.executor, self._stop)
-        except ExternalShutdownException:
-            pass
+        spin_until_shutdown(self.executor, self._stop)
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
@@ -227,27 +229,40 @@ class NodeStartupError(RuntimeError):
 
 
 _stop_requested = threading.Event()
+_stop_raises = True
 
 
 def _interrupt(signum: int, frame: object) -> None:
-    # only the first signal interrupts: a terminal's Ctrl-C and a launcher both send SIGINT,
-    # and the second must not land in the clean-up the first one started, nor kill the
+    # only the first signal counts: a terminal's Ctrl-C and a launcher both send SIGINT, and
+    # the second must not land in the clean-up the first one started, nor kill the
     # interpreter once it has restored the default handlers on its way out
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if _stop_requested.is_set():
         return
     _stop_requested.set()
-    raise KeyboardInterrupt
+    if _stop_raises:
+        raise KeyboardInterrupt
 
 
-def install_stop_signals() -> None:
-    """SIGINT (Ctrl-C) and SIGTERM (systemd, a launcher, `kill`) raise KeyboardInterrupt in the
-    main thread once — also when the process was started with SIGINT ignored (a background
-    job); from then on both are ignored while the process stops."""
+def install_stop_signals(raise_interrupt: bool = True) -> None:
+    """SIGINT (Ctrl-C) and SIGTERM (systemd, a launcher, `kill`) request a stop once — also
+    when the process was started with SIGINT ignored (a background job); from then on both are
+    ignored while the process stops. The request raises KeyboardInterrupt in the main thread
+    while ``raise_interrupt`` (see :func:`stop_signals_raise`); :func:`spin_until_shutdown`
+    returns on it either way."""
     _stop_requested.clear()
+    stop_signals_raise(raise_interrupt)
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
+
+
+def stop_signals_raise(raise_interrupt: bool) -> None:
+    """Whether a stop signal raises KeyboardInterrupt in the main thread (a main thread that
+    waits in Python code) or only sets the request (a main thread that spins an executor: the
+    loop sees it within :data:`SPIN_PERIOD_S`, and no callback is cut off half-way)."""
+    global _stop_raises
+    _stop_raises = raise_interrupt
 
 
 def stop_requested() -> bool:
@@ -282,6 +297,7 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
         process: ProcessConfig = ParamBinding(node, ProcessConfig).config
         executor = make_executor(process.executor)
         executor.add_node(node)
+        stop_signals_raise(False)
         spin_until_shutdown(executor)
     except ConfigError as err:
         print(f"[{name}] invalid parameter: {err}", file=sys.stderr, flush=True)
@@ -289,13 +305,8 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
     except NodeStartupError as err:
         print(f"[{name}] cannot start: {err}", file=sys.stderr, flush=True)
         code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:  # a stop signal while the node was being built
         pass
-    except RuntimeError:
-        # the interrupt can land inside rclpy's C++ (taking a message), which reports it as a
-        # RuntimeError of its own: still the stop that was asked for
-        if not _stop_requested.is_set():
-            raise
     finally:
         if node is not None:
             close = getattr(node, "close", None)
