@@ -72,6 +72,15 @@ REJECT_REASONS = (REASON_MALFORMED, REASON_NON_FINITE, REASON_ZERO_QUATERNION, R
                   REASON_DUPLICATE, REASON_POSITION_JUMP, REASON_ATTITUDE_JUMP)
 
 _MIN_QUAT_NORM = 1e-6
+_I2, _I3, _I6 = np.identity(2), np.identity(3), np.identity(6)
+# Q of the attitude model is q·(Δt³/3·_Q_DT3 + Δt²/2·_Q_DT2 + Δt·_Q_DT1)
+_Q_DT3 = np.zeros((6, 6))
+_Q_DT3[:3, :3] = _I3
+_Q_DT2 = np.zeros((6, 6))
+_Q_DT2[:3, 3:] = _Q_DT2[3:, :3] = _I3
+_Q_DT1 = np.zeros((6, 6))
+_Q_DT1[3:, 3:] = _I3
+_UPPER_RIGHT_DIAGONAL = ((0, 1, 2), (3, 4, 5))  # F[:3, 3:] = Δt·I
 _GATE_SIGMAS = 5.0  # a gate closer than this many measurement σ would reject good samples
 
 # (C_W_M, C_Bm_B) per ``frame``; see the module docstring
@@ -132,12 +141,13 @@ class MocapFilterConfig:
 
 def quat_exp(rotvec: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) of the rotation vector ``rotvec`` (rad)."""
-    angle = math.sqrt(float(rotvec @ rotvec))
+    x, y, z = np.asarray(rotvec, dtype=float).tolist()
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-8:
-        q = np.array([1.0, 0.5 * rotvec[0], 0.5 * rotvec[1], 0.5 * rotvec[2]])
-        return q / np.linalg.norm(q)
+        q = np.array([1.0, 0.5 * x, 0.5 * y, 0.5 * z])
+        return q / math.sqrt(float(q @ q))
     s = math.sin(0.5 * angle) / angle
-    return np.array([math.cos(0.5 * angle), s * rotvec[0], s * rotvec[1], s * rotvec[2]])
+    return np.array([math.cos(0.5 * angle), s * x, s * y, s * z])
 
 
 def quat_log(q_wxyz: np.ndarray) -> np.ndarray:
@@ -260,14 +270,12 @@ class MocapFilter:
     def _predict_att(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         dq = quat_exp(self._omega_B * dt)
         quat = quat_multiply(self._quat, dq)
-        quat /= np.linalg.norm(quat)
-        F = np.identity(6)
+        quat /= math.sqrt(float(quat @ quat))
+        F = _I6.copy()
         F[:3, :3] = quat_to_R(dq).T  # δθ is in B, which turns by ω·Δt
-        F[:3, 3:] = dt * np.identity(3)
-        Q = np.zeros((6, 6))
-        Q[:3, :3] = (self._q_att * dt ** 3 / 3.0) * np.identity(3)
-        Q[:3, 3:] = Q[3:, :3] = (self._q_att * dt ** 2 / 2.0) * np.identity(3)
-        Q[3:, 3:] = (self._q_att * dt) * np.identity(3)
+        F[_UPPER_RIGHT_DIAGONAL] = dt
+        Q = (self._q_att * dt ** 3 / 3.0) * _Q_DT3 + (self._q_att * dt ** 2 / 2.0) * _Q_DT2 \
+            + (self._q_att * dt) * _Q_DT1
         return quat, F @ self._P_att @ F.T + Q
 
     # --- update -----------------------------------------------------------------------------
@@ -288,14 +296,13 @@ class MocapFilter:
             q_in = np.asarray(quat_M_wxyz, dtype=float).reshape(4)
         except (TypeError, ValueError):
             return self._reject(REASON_MALFORMED)
-        if not (math.isfinite(stamp) and np.all(np.isfinite(p_in))
-                and np.all(np.isfinite(q_in))):
+        if not (math.isfinite(stamp) and np.isfinite(p_in).all() and np.isfinite(q_in).all()):
             return self._reject(REASON_NON_FINITE)
-        norm = float(np.linalg.norm(q_in))
+        norm = math.sqrt(float(q_in @ q_in))
         if norm < _MIN_QUAT_NORM:
             return self._reject(REASON_ZERO_QUATERNION)
         p_W, quat_W = self.transform.apply(p_in, q_in / norm)
-        quat_W /= np.linalg.norm(quat_W)
+        quat_W /= math.sqrt(float(quat_W @ quat_W))
 
         if self._stamp_s is not None:
             if stamp < self._stamp_s:
@@ -310,9 +317,9 @@ class MocapFilter:
         x_pos, P_pos = self._predict_pos(dt)
         quat_pred, P_att = self._predict_att(dt)
         innov_p = p_W - x_pos[0]
-        innov_m = float(np.linalg.norm(innov_p))
+        innov_m = math.sqrt(float(innov_p @ innov_p))
         innov_att = quat_log(quat_multiply(_quat_conj(quat_pred), quat_W))
-        innov_rad = float(np.linalg.norm(innov_att))
+        innov_rad = math.sqrt(float(innov_att @ innov_att))
         if innov_m > self.config.gate_m:
             return self._reject(REASON_POSITION_JUMP, innov_m, innov_rad)
         if innov_rad > self.config.gate_rad:
@@ -320,19 +327,21 @@ class MocapFilter:
 
         # position: scalar measurement per axis, H = [1, 0], Joseph form
         K = P_pos[:, 0] / (P_pos[0, 0] + self._r_pos)
-        self._x_pos = x_pos + np.outer(K, innov_p)
-        A = np.identity(2) - np.outer(K, [1.0, 0.0])
-        P = A @ P_pos @ A.T + self._r_pos * np.outer(K, K)
+        K_col = K[:, None]
+        self._x_pos = x_pos + K_col * innov_p
+        A = _I2.copy()
+        A[:, 0] -= K
+        P = A @ P_pos @ A.T + self._r_pos * (K_col * K)
         self._P_pos = 0.5 * (P + P.T)
 
         # attitude: H = [I, 0], R = σ²I
-        S = P_att[:3, :3] + self._r_att * np.identity(3)
+        S = P_att[:3, :3] + self._r_att * _I3
         K6 = np.linalg.solve(S, P_att[:3, :]).T  # P Hᵀ S⁻¹ (S and P symmetric)
         dx = K6 @ innov_att
         quat = quat_multiply(quat_pred, quat_exp(dx[:3]))
-        self._quat = quat / np.linalg.norm(quat)
+        self._quat = quat / math.sqrt(float(quat @ quat))
         self._omega_B = self._omega_B + dx[3:]
-        A6 = np.identity(6)
+        A6 = _I6.copy()
         A6[:, :3] -= K6
         P6 = A6 @ P_att @ A6.T + self._r_att * (K6 @ K6.T)
         self._P_att = 0.5 * (P6 + P6.T)
@@ -360,10 +369,10 @@ class MocapFilter:
         assert self._stamp_s is not None
         R_W_B = quat_to_R(quat)
         pose = np.zeros((6, 6))
-        pose[:3, :3] = P_pos[0, 0] * np.identity(3)
+        pose[:3, :3] = P_pos[0, 0] * _I3
         pose[3:, 3:] = R_W_B @ P_att[:3, :3] @ R_W_B.T  # δθ_W = R_W_B·δθ_B
         twist = np.zeros((6, 6))
-        twist[:3, :3] = P_pos[1, 1] * np.identity(3)
+        twist[:3, :3] = P_pos[1, 1] * _I3
         twist[3:, 3:] = P_att[3:, 3:]
         age = 0.0 if now_s is None else float(now_s) - self._stamp_s
         stale = now_s is not None and not abs(age) <= self.config.stale_after_s

@@ -97,9 +97,15 @@ def thrust_direction_to_euler_zxy(b3_W: np.ndarray, psi: float) -> tuple[float, 
     return phi, theta
 
 
+def _floats(v) -> list[float]:
+    """The elements as Python floats: their arithmetic is the same IEEE double arithmetic as
+    numpy's, without the per-scalar overhead."""
+    return np.asarray(v, dtype=float).tolist()
+
+
 def quat_to_R(q_wxyz: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q_wxyz
+    w, x, y, z = _floats(q_wxyz)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -129,8 +135,8 @@ def R_to_quat(R: np.ndarray) -> np.ndarray:
 
 def quat_multiply(a_wxyz: np.ndarray, b_wxyz: np.ndarray) -> np.ndarray:
     """Hamilton product a ⊗ b."""
-    aw, ax, ay, az = a_wxyz
-    bw, bx, by, bz = b_wxyz
+    aw, ax, ay, az = _floats(a_wxyz)
+    bw, bx, by, bz = _floats(b_wxyz)
     return np.array([
         aw * bw - ax * bx - ay * by - az * bz,
         aw * bx + ax * bw + ay * bz - az * by,

@@ -89,6 +89,7 @@ class ArmControllerNode(Node):
         self._stale_cycles = 0
         self._rate = RateMeter()
         self._pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
+        self._joint_state = JointState()  # rewritten whole every cycle, then published
         self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
                                  COMMAND_QOS)
         self._wait_for_port(cfg.bus.port, cfg.port_wait_s)
@@ -158,7 +159,8 @@ class ArmControllerNode(Node):
         """(bus thread) joint_states of this cycle, stamped at the read."""
         stamp = time.time() - (time.monotonic() - reading.stamp_s)
         self._pub.publish(joint_state_msg(stamp, self.names, reading.eta_rad,
-                                          reading.eta_dot_rad_s, reading.tau_est_Nm))
+                                          reading.eta_dot_rad_s, reading.tau_est_Nm,
+                                          out=self._joint_state))
         self._rate.tick()
 
     def _diagnostics(self):

@@ -54,6 +54,7 @@ class MocapNode(Node):
         cfg: MocapNodeConfig = self.params.config
         self.filter = MocapFilter(cfg.filter)
         self._pub = self.create_publisher(Odometry, "odom", SENSOR_QOS)
+        self._odom = Odometry()  # rewritten whole for every pose, then published
         self.create_subscription(PoseStamped, "mocap/pose", self._on_pose, SENSOR_QOS)
         self._rate = RateMeter()
         self._throttle = ThrottledLog(None, 1.0)
@@ -76,7 +77,7 @@ class MocapNode(Node):
         self._pub.publish(odometry_msg(
             OdometrySample(est.stamp_s, est.p_W_B, est.quat_W_B_wxyz, est.v_W_B, est.omega_B,
                            est.pose_covariance, twist_cov_B),
-            cfg.world_frame_id, cfg.body_frame_id))
+            cfg.world_frame_id, cfg.body_frame_id, out=self._odom))
         self._rate.tick()
 
     def _diagnostics(self):

@@ -55,7 +55,7 @@ def yaw_quat(psi_rad: float) -> np.ndarray:
 
 
 def all_finite(*arrays: np.ndarray) -> bool:
-    return all(bool(np.all(np.isfinite(a))) for a in arrays)
+    return all(math.isfinite(x) for a in arrays for x in np.ravel(a).tolist())
 
 
 @dataclass(frozen=True)
@@ -69,19 +69,27 @@ class OdometrySample:
     twist_covariance: np.ndarray  # (6, 6), in B
 
 
+def _set_vec3(field, v: np.ndarray) -> None:
+    field.x, field.y, field.z = np.asarray(v, dtype=float).tolist()
+
+
 def odometry_msg(sample: OdometrySample, frame_id: str = WORLD_FRAME,
-                 child_frame_id: str = BASE_FRAME) -> Odometry:
-    msg = Odometry()
+                 child_frame_id: str = BASE_FRAME, *, out: Odometry | None = None) -> Odometry:
+    """The Odometry of ``sample``; written into ``out`` (and returned) when given, so that a
+    publisher can reuse one message."""
+    msg = Odometry() if out is None else out
     msg.header.stamp = s_to_stamp(sample.stamp_s)
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
-    p = sample.p_W_B
-    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = map(float, p)
-    msg.pose.pose.orientation = quat_msg(sample.quat_W_B_wxyz)
-    msg.pose.covariance = [float(c) for c in sample.pose_covariance.ravel()]
+    pose, twist = msg.pose.pose, msg.twist.twist
+    _set_vec3(pose.position, sample.p_W_B)
+    rot = pose.orientation
+    rot.w, rot.x, rot.y, rot.z = np.asarray(sample.quat_W_B_wxyz, dtype=float).tolist()
+    msg.pose.covariance = np.array(sample.pose_covariance, dtype=float).ravel()
     R = quat_to_R(sample.quat_W_B_wxyz)
-    msg.twist.twist = Twist(linear=vec3(R.T @ sample.v_W_B), angular=vec3(sample.omega_B))
-    msg.twist.covariance = [float(c) for c in sample.twist_covariance.ravel()]
+    _set_vec3(twist.linear, R.T @ sample.v_W_B)
+    _set_vec3(twist.angular, sample.omega_B)
+    msg.twist.covariance = np.array(sample.twist_covariance, dtype=float).ravel()
     return msg
 
 
@@ -92,7 +100,7 @@ def from_odometry(msg: Odometry) -> OdometrySample | None:
     q = from_quat_msg(pose.orientation)
     v_B = from_vec3(msg.twist.twist.linear)
     w_B = from_vec3(msg.twist.twist.angular)
-    if not all_finite(p, q, v_B, w_B) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+    if not all_finite(p, q, v_B, w_B) or abs(math.sqrt(float(q @ q)) - 1.0) > 1e-3:
         return None
     q = quat_normalize(q)
     R = quat_to_R(q)
@@ -114,19 +122,27 @@ class PointReference:
     psi_ddot: float = 0.0
 
 
-def point_reference_msg(ref: PointReference, joint: str,
-                        frame_id: str = WORLD_FRAME) -> MultiDOFJointTrajectory:
-    msg = MultiDOFJointTrajectory()
-    msg.header.stamp = s_to_stamp(ref.stamp_s)
-    msg.header.frame_id = frame_id
-    msg.joint_names = [joint]
-    point = MultiDOFJointTrajectoryPoint()
-    point.transforms = [Transform(translation=vec3(ref.p_W), rotation=quat_msg(yaw_quat(ref.psi)))]
-    point.velocities = [Twist(linear=vec3(ref.v_W), angular=Vector3(z=float(ref.psi_dot)))]
-    point.accelerations = [Twist(linear=vec3(ref.a_W), angular=Vector3(z=float(ref.psi_ddot)))]
-    point.time_from_start = Duration()
-    msg.points = [point]
-    return msg
+def point_reference_msg(ref: PointReference, joint: str, frame_id: str = WORLD_FRAME, *,
+                        out: MultiDOFJointTrajectory | None = None) -> MultiDOFJointTrajectory:
+    """The one-point trajectory of ``ref``; written into ``out`` (a message this function
+    returned before) and returned when given, so that a publisher can reuse one message."""
+    if out is None:
+        out = MultiDOFJointTrajectory(points=[MultiDOFJointTrajectoryPoint(
+            transforms=[Transform()], velocities=[Twist()], accelerations=[Twist()],
+            time_from_start=Duration())])
+    out.header.stamp = s_to_stamp(ref.stamp_s)
+    out.header.frame_id = frame_id
+    out.joint_names = [joint]
+    point = out.points[0]
+    tf, vel, acc = point.transforms[0], point.velocities[0], point.accelerations[0]
+    _set_vec3(tf.translation, ref.p_W)
+    rot = tf.rotation
+    rot.w, rot.x, rot.y, rot.z = yaw_quat(ref.psi).tolist()
+    _set_vec3(vel.linear, ref.v_W)
+    vel.angular.z = float(ref.psi_dot)
+    _set_vec3(acc.linear, ref.a_W)
+    acc.angular.z = float(ref.psi_ddot)
+    return out
 
 
 def from_point_reference(msg: MultiDOFJointTrajectory) -> PointReference | None:
@@ -157,15 +173,19 @@ class JointReference:
     eta_ddot: np.ndarray
 
 
-def joint_reference_msg(ref: JointReference) -> JointTrajectory:
-    msg = JointTrajectory()
-    msg.header.stamp = s_to_stamp(ref.stamp_s)
-    msg.joint_names = list(ref.names)
-    msg.points = [JointTrajectoryPoint(positions=[float(x) for x in ref.eta],
-                                       velocities=[float(x) for x in ref.eta_dot],
-                                       accelerations=[float(x) for x in ref.eta_ddot],
-                                       time_from_start=Duration())]
-    return msg
+def joint_reference_msg(ref: JointReference, *, out: JointTrajectory | None = None
+                        ) -> JointTrajectory:
+    """The one-point trajectory of ``ref``; written into ``out`` (a message this function
+    returned before) and returned when given, so that a publisher can reuse one message."""
+    if out is None:
+        out = JointTrajectory(points=[JointTrajectoryPoint(time_from_start=Duration())])
+    out.header.stamp = s_to_stamp(ref.stamp_s)
+    out.joint_names = list(ref.names)
+    point = out.points[0]
+    point.positions = np.asarray(ref.eta, dtype=float).tolist()
+    point.velocities = np.asarray(ref.eta_dot, dtype=float).tolist()
+    point.accelerations = np.asarray(ref.eta_ddot, dtype=float).tolist()
+    return out
 
 
 def from_joint_reference(msg: JointTrajectory, names: tuple[str, ...]) -> JointReference | None:
@@ -193,13 +213,16 @@ def from_joint_reference(msg: JointTrajectory, names: tuple[str, ...]) -> JointR
 
 
 def joint_state_msg(stamp_s: float, names: tuple[str, ...], eta: np.ndarray,
-                    eta_dot: np.ndarray, effort_Nm: np.ndarray) -> JointState:
-    msg = JointState()
+                    eta_dot: np.ndarray, effort_Nm: np.ndarray, *,
+                    out: JointState | None = None) -> JointState:
+    """The JointState; written into ``out`` (and returned) when given, so that a publisher can
+    reuse one message."""
+    msg = JointState() if out is None else out
     msg.header.stamp = s_to_stamp(stamp_s)
     msg.name = list(names)
-    msg.position = [float(x) for x in eta]
-    msg.velocity = [float(x) for x in eta_dot]
-    msg.effort = [float(x) for x in effort_Nm]
+    msg.position = np.asarray(eta, dtype=float).tolist()
+    msg.velocity = np.asarray(eta_dot, dtype=float).tolist()
+    msg.effort = np.asarray(effort_Nm, dtype=float).tolist()
     return msg
 
 

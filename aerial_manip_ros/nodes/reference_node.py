@@ -17,7 +17,6 @@ path, the UAV reference path) at ``marker_rate_hz``.
 
 from __future__ import annotations
 
-import collections
 import threading
 from dataclasses import dataclass
 
@@ -25,6 +24,7 @@ import numpy as np
 from geometry_msgs.msg import Point, PointStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
@@ -63,6 +63,8 @@ from .msgs import (
     point_reference_msg,
 )
 from .ros_params import ParamBinding
+
+_UAV_PATH_POINTS = 600  # the UAV reference path marker: its newest points, 0.2 s apart
 
 
 @dataclass(frozen=True)
@@ -129,16 +131,28 @@ class ReferenceNode(Node):
         self.mission: MissionTrajectory | None = None
         self._mission_start_s: float | None = None
         self._lock = threading.Lock()
+        # the newest messages, serialized as they came: deserialized (and validated) only at the
+        # tick that uses them (odometry comes at 120 Hz, the tick is at rate_hz)
+        self._odom_raw: bytes | None = None
+        self._joints_raw: bytes | None = None
         self._odom: OdometrySample | None = None
         self._joints: tuple[float, np.ndarray, np.ndarray] | None = None
         self._ee_topic: PointReference | None = None
         self._hold_W_E: np.ndarray | None = None
         self._dt = 1.0 / cfg.rate_hz
         self._rate = RateMeter()
-        self._uav_path: collections.deque = collections.deque(maxlen=600)
+        # published messages, rewritten in place
+        self._uav_msg: MultiDOFJointTrajectory | None = None
+        self._arm_msg: JointTrajectory | None = None
+        self._ee_msg = PointStamped()
+        self._ee_msg.header.frame_id = WORLD_FRAME
+        self._markers = MarkerArray(markers=self._obstacle_markers(
+            cfg.nsb.subtasks.obstacle_avoidance.obstacles))
         self._ee_path: Marker | None = None
-        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_joints, SENSOR_QOS)
+        self._uav_path = self._line("uav_reference_path", ColorRGBA(r=0.1, g=0.8, b=0.2, a=1.0))
+        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS, raw=True)
+        self.create_subscription(JointState, "joint_states", self._on_joints, SENSOR_QOS,
+                                 raw=True)
         self.create_subscription(Header, "mission/start", self._on_start, LATCHED_QOS)
         if cfg.ee_reference.source == "topic":
             self.create_subscription(MultiDOFJointTrajectory, "reference/ee", self._on_ee,
@@ -154,15 +168,25 @@ class ReferenceNode(Node):
 
     # -- inputs --------------------------------------------------------------------------------
 
-    def _on_odometry(self, msg: Odometry) -> None:
-        sample = from_odometry(msg)
-        if sample is not None:
-            self._odom = sample
+    def _on_odometry(self, raw: bytes) -> None:
+        self._odom_raw = raw
 
-    def _on_joints(self, msg: JointState) -> None:
-        joints = from_joint_state(msg, self.names)
-        if joints is not None:
-            self._joints = joints
+    def _on_joints(self, raw: bytes) -> None:
+        self._joints_raw = raw
+
+    def _take_state(self) -> None:
+        """Convert the newest odometry and joint states if they are new; an invalid one keeps
+        the last valid state."""
+        raw, self._odom_raw = self._odom_raw, None
+        if raw is not None:
+            sample = from_odometry(deserialize_message(raw, Odometry))
+            if sample is not None:
+                self._odom = sample
+        raw, self._joints_raw = self._joints_raw, None
+        if raw is not None:
+            joints = from_joint_state(deserialize_message(raw, JointState), self.names)
+            if joints is not None:
+                self._joints = joints
 
     def _on_ee(self, msg: MultiDOFJointTrajectory) -> None:
         ref = from_point_reference(msg)
@@ -193,6 +217,7 @@ class ReferenceNode(Node):
         return self._hold_W_E, np.zeros(3)
 
     def _tick(self) -> None:
+        self._take_state()
         odom, joints = self._odom, self._joints
         if odom is None or joints is None:
             return
@@ -205,56 +230,64 @@ class ReferenceNode(Node):
                 self.nsb.reset(q)
             p_ed, v_ed = self._ee_reference(now)
         ref = self.nsb.step(self._dt, q, p_ed, v_ed)
-        self._uav_pub.publish(point_reference_msg(PointReference(
+        self._uav_msg = point_reference_msg(PointReference(
             now, ref.p_W_Bd, ref.v_W_Bd, ref.a_W_Bd, ref.psi_d, ref.psi_dot_d, ref.psi_ddot_d),
-            "base_link"))
-        self._arm_pub.publish(joint_reference_msg(JointReference(
-            now, self.names, ref.eta_d, ref.eta_dot_d, ref.eta_ddot_d)))
+            "base_link", out=self._uav_msg)
+        self._uav_pub.publish(self._uav_msg)
+        self._arm_msg = joint_reference_msg(JointReference(
+            now, self.names, ref.eta_d, ref.eta_dot_d, ref.eta_ddot_d), out=self._arm_msg)
+        self._arm_pub.publish(self._arm_msg)
         self._rate.tick()
-        if self._rate.count % 2 == 0:  # a log topic: half rate is plenty
-            ee = PointStamped()
-            ee.header.stamp, ee.header.frame_id = s_to_stamp(now), WORLD_FRAME
-            ee.point = Point(x=float(p_ed[0]), y=float(p_ed[1]), z=float(p_ed[2]))
+        if self._rate.count % 2 == 0:  # for the report, which samples at 50 Hz
+            ee = self._ee_msg
+            ee.header.stamp = s_to_stamp(now)
+            ee.point.x, ee.point.y, ee.point.z = np.asarray(p_ed, dtype=float).tolist()
             self._ee_pub.publish(ee)
         if self._rate.count % 20 == 0:
-            self._uav_path.append(Point(x=float(ref.p_W_Bd[0]), y=float(ref.p_W_Bd[1]),
-                                        z=float(ref.p_W_Bd[2])))
+            points = self._uav_path.points
+            points.append(Point(x=float(ref.p_W_Bd[0]), y=float(ref.p_W_Bd[1]),
+                                z=float(ref.p_W_Bd[2])))
+            if len(points) > _UAV_PATH_POINTS:
+                del points[0]
 
     # -- markers, diagnostics ------------------------------------------------------------------
 
-    def _publish_markers(self) -> None:
-        stamp = self.get_clock().now().to_msg()
+    @staticmethod
+    def _obstacle_markers(obstacles) -> list[Marker]:
+        """Spheres of radius R (activation) and r (safety) around every obstacle."""
         markers = []
-        obstacles = self.params.config.nsb.subtasks.obstacle_avoidance.obstacles
         for i, obstacle in enumerate(obstacles):
             for ns, radius, colour in (("obstacle_R", obstacle.activation_distance_m,
                                         ColorRGBA(r=1.0, g=0.8, b=0.0, a=0.15)),
                                        ("obstacle_r", obstacle.safety_distance_m,
                                         ColorRGBA(r=1.0, g=0.1, b=0.1, a=0.35))):
                 m = Marker(ns=ns, id=i, type=Marker.SPHERE, action=Marker.ADD, color=colour)
-                m.header.stamp, m.header.frame_id = stamp, WORLD_FRAME
+                m.header.frame_id = WORLD_FRAME
                 m.pose.position = Point(x=obstacle.center_m[0], y=obstacle.center_m[1],
                                         z=obstacle.center_m[2])
                 m.pose.orientation.w = 1.0
                 m.scale.x = m.scale.y = m.scale.z = 2.0 * radius
                 markers.append(m)
-        if self.mission is not None:
-            if self._ee_path is None:  # computed once: the mission does not change
-                t = np.arange(0.0, self.mission.duration_s, 0.1)
-                self._ee_path = self._line("ee_path", [self.mission.sample(ti)[0] for ti in t],
-                                           ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0), stamp)
-            self._ee_path.header.stamp = stamp
+        return markers
+
+    def _publish_markers(self) -> None:
+        markers = self._markers.markers
+        if self.mission is not None and self._ee_path is None:  # the mission does not change
+            t = np.arange(0.0, self.mission.duration_s, 0.1)
+            self._ee_path = self._line("ee_path", ColorRGBA(r=0.1, g=0.4, b=1.0, a=1.0),
+                                       [self.mission.sample(ti)[0] for ti in t])
             markers.append(self._ee_path)
-        if self._uav_path:
-            m = self._line("uav_reference_path", [], ColorRGBA(r=0.1, g=0.8, b=0.2, a=1.0), stamp)
-            m.points = list(self._uav_path)
-            markers.append(m)
-        self._marker_pub.publish(MarkerArray(markers=markers))
+        if self._uav_path.points and not any(m is self._uav_path for m in markers):
+            markers.append(self._uav_path)
+        stamp = self.get_clock().now().to_msg()
+        for m in markers:
+            m.header.stamp = stamp
+        self._marker_pub.publish(self._markers)
 
     @staticmethod
-    def _line(ns: str, points, colour: ColorRGBA, stamp) -> Marker:
+    def _line(ns: str, colour: ColorRGBA, points=()) -> Marker:
         m = Marker(ns=ns, id=0, type=Marker.LINE_STRIP, action=Marker.ADD, color=colour)
-        m.header.stamp, m.header.frame_id = stamp, WORLD_FRAME
+        m.header.frame_id = WORLD_FRAME
         m.pose.orientation.w = 1.0
         m.scale.x = 0.01
         m.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in points]

@@ -179,6 +179,37 @@ def stream_state(probe: Node, p_W_B, quat_W_B, eta, rate_hz: float = 50.0) -> No
     probe.create_timer(1.0 / rate_hz, tick)
 
 
+# -- message conversions ---------------------------------------------------------------------
+
+
+def _messages_of(rng: np.random.Generator) -> list:
+    """One message of each builder that can reuse its output, from random values."""
+    v = [rng.normal(size=3) for _ in range(4)]
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    cov = [rng.normal(size=(6, 6)) for _ in range(2)]
+    t = float(rng.uniform(1e9, 2e9))
+    psi = rng.uniform(-3.0, 3.0, size=3)
+    return [
+        lambda out=None: odometry_msg(OdometrySample(t, v[0], q, v[1], v[2], *cov), out=out),
+        lambda out=None: point_reference_msg(PointReference(t, v[0], v[1], v[2], *psi), "ee",
+                                             out=out),
+        lambda out=None: joint_reference_msg(JointReference(t, JOINTS, v[0], v[1], v[2]),
+                                             out=out),
+        lambda out=None: joint_state_msg(t, JOINTS, v[0], v[1], v[2], out=out),
+    ]
+
+
+def test_a_reused_message_equals_one_built_anew():
+    """``out=``: every field of the old message is rewritten (a node reuses one message)."""
+    rng = np.random.default_rng(7)
+    first, second = _messages_of(rng), _messages_of(rng)
+    for build_first, build_second in zip(first, second, strict=True):
+        reused = build_second(out=build_first())
+        fresh = build_second()
+        assert reused == fresh, type(fresh).__name__
+
+
 # -- mocap -----------------------------------------------------------------------------------
 
 MOCAP_ENU = {"filter": {"transform": {"frame": "enu"}, "stale_after_s": 0.1}}
