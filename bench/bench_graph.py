@@ -40,7 +40,8 @@ CONFIG = Path(__file__).resolve().parents[1] / "config" / "twin.yaml"
 RIG_NODES = ("mocap", "arm_controller", "reference", "uav_controller")
 AIM_RIG_PCT, AIM_GRAPH_PCT = 35.0, 90.0
 
-RIG_LOAD = (  # topic, message type, rate (Hz), subscriptions in the graph's rig nodes
+RIG_LOAD = (  # topic, message type, rate (Hz), subscriptions to it in the four rig nodes
+    ("mocap/pose", "geometry_msgs.msg.PoseStamped", 120.0, 1),  # in from the MOCAP
     ("odom", "nav_msgs.msg.Odometry", 120.0, 2),
     ("joint_states", "sensor_msgs.msg.JointState", 100.0, 1),
     ("reference/uav", "trajectory_msgs.msg.MultiDOFJointTrajectory", 100.0, 1),
@@ -48,9 +49,9 @@ RIG_LOAD = (  # topic, message type, rate (Hz), subscriptions in the graph's rig
     ("reference/ee_desired", "geometry_msgs.msg.PointStamped", 50.0, 0),
     ("setpoint/attitude", "geometry_msgs.msg.QuaternionStamped", 50.0, 0),
     ("setpoint/thrust", "geometry_msgs.msg.WrenchStamped", 50.0, 0),
-    ("mocap/pose", "geometry_msgs.msg.PoseStamped", 0.0, 1),  # the twin publishes it
+    ("estimates", "std_msgs.msg.Float64MultiArray", 10.0, 0),
 )
-"""The rig nodes' message load (message budget, doc/message_budget.md)."""
+"""The rig nodes' message load (doc/message_budget.md): what they publish and take in."""
 
 BARE = """
 import importlib, sys, time
@@ -75,7 +76,7 @@ try:
             time.sleep(max(0.0, min(due) - time.monotonic()))
     else:
         for t, cls, r, n in load:
-            for _ in range(n if r > 0 else 0):
+            for _ in range(n):
                 node.create_subscription(cls, "bare/" + t, lambda msg: None, SENSOR_QOS)
         executor = make_executor("events")
         executor.add_node(node)
