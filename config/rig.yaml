@@ -27,6 +27,7 @@
 /**/reference:
   ros__parameters:
     rate_hz: 100.0
+    marker_rate_hz: 2.0         # RViz only: static obstacles, paths that grow 5 points/s
     ee_reference:               # the mission of config/scenarios/example2_oa.yaml, case with_oa
       source: scenario
       scenario_file: scenarios/example2_oa.yaml
@@ -64,7 +65,6 @@
       # for QGroundControl on the bench, and /dev/ttyACM0 here is the OpenCR. The ttyUSB number
       # follows the order of enumeration: a /dev/serial/by-id/... name of the adapter is safer.
       url: /dev/ttyUSB0:921600
-      sender_realtime_priority: 50
 
 # Arm loop (eqs. 23-25) on the XM430 bus at 100 Hz: one sync read + one sync write per cycle.
 /**/arm_controller:

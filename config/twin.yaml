@@ -44,6 +44,7 @@
 /**/reference:
   ros__parameters:
     rate_hz: 100.0
+    marker_rate_hz: 2.0         # RViz only: static obstacles, paths that grow 5 points/s
     ee_reference:
       source: scenario
       scenario_file: scenarios/example2_oa.yaml
@@ -80,7 +81,6 @@
       m_hat0_kg: 3.1
     link:
       url: udpin:127.0.0.1:14550
-      sender_realtime_priority: 50
 
 /**/arm_controller:
   ros__parameters:

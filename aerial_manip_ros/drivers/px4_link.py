@@ -15,13 +15,15 @@ What goes on the wire (checked against PX4's ``mavlink_receiver.cpp`` and the PX
 * HEARTBEAT at ``heartbeat_rate_hz`` as a GCS: type MAV_TYPE_GCS, autopilot MAV_AUTOPILOT_INVALID,
   base_mode 0, custom_mode 0, system_status MAV_STATE_ACTIVE.
 * SET_ATTITUDE_TARGET at ``setpoint_rate_hz`` on absolute deadlines, once a first setpoint exists
-  and while the controller keeps refreshing it (``setpoint_timeout_s``): q = NED→FRD attitude,
-  type_mask 7 (body roll, pitch and yaw rates ignored; attitude and ``thrust`` used), body rates
-  0, ``thrust`` normalized, targeted at the discovered autopilot. PX4 maps ``thrust`` to
-  thrust_body[2] = −thrust for multirotor MAV_TYPEs (HEXAROTOR included) and reads the
-  ``thrust_body`` extension only with ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET (32), not set
-  here. pymavlink 2.4.50 has no ``thrust_body`` field, so the extension is left out of the frame
-  and a MAVLink 2 receiver reads it as [0, 0, 0].
+  and while the controller keeps refreshing it (``setpoint_timeout_s``), or, for a caller that
+  sends (``caller_sends``: a control loop at the stream rate), each setpoint once, from the
+  caller's thread as it is set: q = NED→FRD attitude, type_mask 7 (body roll, pitch and yaw
+  rates ignored; attitude and ``thrust`` used), body rates 0, ``thrust`` normalized, targeted at
+  the discovered autopilot. PX4 maps ``thrust`` to thrust_body[2] = −thrust for multirotor
+  MAV_TYPEs (HEXAROTOR included) and reads the ``thrust_body`` extension only with
+  ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET (32), not set here. pymavlink 2.4.50 has no
+  ``thrust_body`` field, so the extension is left out of the frame and a MAVLink 2 receiver
+  reads it as [0, 0, 0].
 * ODOMETRY at up to ``odometry_rate_hz`` (each MOCAP pose at most once): frame_id
   MAV_FRAME_LOCAL_NED, child_frame_id MAV_FRAME_BODY_FRD, estimator_type MAV_ESTIMATOR_TYPE_VISION
   (PX4 publishes it as vehicle_visual_odometry, EKF2's external-vision input;
@@ -34,9 +36,11 @@ What goes on the wire (checked against PX4's ``mavlink_receiver.cpp`` and the PX
 * COMMAND_LONG with COMMAND_ACK handling (MAVLink command protocol): resend with the
   confirmation field incremented on timeout; IN_PROGRESS stops the resending and waits on.
 
-Threads: a receiver (the only reader), a setpoint sender on absolute deadlines, and a service
-thread (HEARTBEAT, ODOMETRY, link watchdog). Every read and write of the pymavlink connection
-holds one lock: its sequence numbers and signing timestamps are not thread-safe.
+Threads: a receiver (the only reader), a setpoint sender on absolute deadlines (none for a
+caller that sends), and a service thread (HEARTBEAT, ODOMETRY, link watchdog). Every read and
+write of the pymavlink connection holds one lock: its sequence numbers and signing timestamps
+are not thread-safe. A :meth:`Px4Link.kill` aborts a running command sequence
+(:class:`Px4Aborted`): nothing of it is sent after the kill.
 ``on_link_change`` is called from the receiver (link regained) or the service thread (link
 lost); keep it short.
 
@@ -115,7 +119,8 @@ class Px4LinkConfig:
     source_component: int = param(190, min=1, max=255, read_only=True,
                                   description="our component id (190: MAV_COMP_ID_MISSIONPLANNER)")
     setpoint_rate_hz: float = param(200.0, units="Hz", min=10.0, max=500.0,
-                                    description="SET_ATTITUDE_TARGET stream rate")
+                                    description="SET_ATTITUDE_TARGET stream rate (of the sender "
+                                                "thread; a caller that sends sets its own)")
     sender_realtime_priority: int = param(0, min=0, max=99, read_only=True,
                                           description="SCHED_FIFO priority of the setpoint "
                                                       "sender thread (0: normal scheduling)")
@@ -180,6 +185,10 @@ class Px4CommandError(Px4LinkError):
         super().__init__(f"{command_name}: {result_name}: {reason}")
 
 
+class Px4Aborted(Px4LinkError):
+    """A :meth:`Px4Link.kill` overtook a command sequence: nothing of it is sent after the kill."""
+
+
 class Px4CommandTimeout(Px4CommandError):
     """No COMMAND_ACK after all attempts; ``result_name`` is 'NO_ACK'."""
 
@@ -242,12 +251,15 @@ class _Setpoint:
 
 @dataclass(frozen=True)
 class _MocapPose:
+    """A validated pose as given (ENU/FLU): converted only when sent, at most
+    ``odometry_rate_hz``, however fast the poses come."""
+
     seq: int
     stamp_s: float
-    p_ned: tuple[float, float, float]
-    q_ned_frd: tuple[float, float, float, float]
-    v_frd: tuple[float, float, float]  # NaN when unknown
-    omega_frd: tuple[float, float, float]  # NaN when unknown
+    p_W_B: np.ndarray
+    quat_W_B_wxyz: np.ndarray  # unit
+    v_W_B: np.ndarray | None
+    omega_B: np.ndarray | None
 
 
 @dataclass
@@ -261,7 +273,8 @@ def _finite(values: Sequence[float]) -> bool:
 
 
 def _vector(value: Any, n: int, name: str) -> np.ndarray:
-    v = np.asarray(value, dtype=float)
+    """A float copy of ``value``, of shape (n,)."""
+    v = np.array(value, dtype=float)
     if v.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {v.shape}")
     return v
@@ -271,11 +284,16 @@ class Px4Link:
     """The MAVLink link from the ground station to PX4; see the module docstring."""
 
     def __init__(self, config: Px4LinkConfig, *, logger: logging.Logger | None = None,
-                 on_link_change: Callable[[bool, str], None] | None = None) -> None:
+                 on_link_change: Callable[[bool, str], None] | None = None,
+                 caller_sends: bool = False) -> None:
+        """``caller_sends``: :meth:`set_attitude_setpoint` sends each setpoint itself, so that a
+        control loop running at the stream rate needs no second thread waking at that rate
+        (``setpoint_rate_hz`` and ``sender_realtime_priority`` then do not apply)."""
         # A hand-built config has not met its declared ranges; load() checks them all.
         self.config: Px4LinkConfig = load(Px4LinkConfig, to_dict(config), "px4_link")
         self._log = logger if logger is not None else logging.getLogger(__name__)
         self._on_link_change = on_link_change
+        self._caller_sends = caller_sends
         self._thrust_model = ThrustModel(self.config.thrust)
         self._t0 = time.monotonic()
 
@@ -283,6 +301,7 @@ class Px4Link:
         self._lock = threading.Lock()  # the state below
         self._changed = threading.Condition(self._lock)  # a HEARTBEAT or discovery arrived
         self._command_lock = threading.Lock()  # one command sequence at a time (kill bypasses)
+        self._kills = 0  # kill() calls: a sequence started before one aborts
         self._stop = threading.Event()
         self._conn: Any = None
         self._threads: list[threading.Thread] = []
@@ -319,6 +338,7 @@ class Px4Link:
         self._mocap_stale = False
         self._odometry_sent = 0
         self._mocap_rejected = 0
+        self._pose_cov, self._vel_cov, self._vel_cov_unknown = self._odometry_covariances()
 
         self._throttle = ThrottledLog(self._log, _WARN_INTERVAL_S)
 
@@ -336,10 +356,12 @@ class Px4Link:
             raise
         with self._lock:
             self._link_reason = "waiting for the autopilot HEARTBEAT"
+        loops = [("rx", self._receive_loop), ("service", self._service_loop)]
+        if not self._caller_sends:
+            loops.append(("setpoints", self._setpoint_loop))
         self._threads = [
             threading.Thread(target=self._run, args=(loop,), daemon=True, name=f"px4_link.{name}")
-            for name, loop in (("rx", self._receive_loop), ("setpoints", self._setpoint_loop),
-                               ("service", self._service_loop))]
+            for name, loop in loops]
         for thread in self._threads:
             thread.start()
         self._log.info("PX4 link on %s (MAVLink 2%s)", self.config.url,
@@ -472,7 +494,8 @@ class Px4Link:
                 armed=self._armed, main_mode=main, sub_mode=sub, mode=px4_mode_name(main, sub),
                 system_status=self._system_status, battery=self._battery,
                 setpoints_sent=self._setpoints_sent, setpoints_rejected=self._setpoints_rejected,
-                setpoint_late_ticks=self._late_ticks, stream_started_s=self._stream_started_s,
+                setpoint_late_ticks=self._late_ticks,
+                stream_started_s=self._running_stream_start_s(now),
                 odometry_sent=self._odometry_sent, mocap_rejected=self._mocap_rejected,
                 mocap_age_s=None if self._mocap is None else now - self._mocap.stamp_s,
                 signing=self._signing, signing_rejected=self._signing_rejected(),
@@ -491,6 +514,17 @@ class Px4Link:
     @property
     def stream_started_s(self) -> float | None:
         """Link-clock time of the first message of the current setpoint stream, or None."""
+        now = time.monotonic()
+        with self._lock:
+            return self._running_stream_start_s(now)
+
+    def _running_stream_start_s(self, now: float) -> float | None:
+        """(lock held) The start of the stream, None while none runs (for a caller that sends:
+        no call for ``setpoint_timeout_s``; the sender thread resets it itself)."""
+        sp = self._setpoint
+        if self._caller_sends and (sp is None
+                                   or now - sp.stamp_s > self.config.setpoint_timeout_s):
+            return None
         return self._stream_started_s
 
     def _signing_rejected(self) -> int:
@@ -512,6 +546,9 @@ class Px4Link:
 
         ``source_stamp_s`` (``time.monotonic()``): when the measurement the setpoint was computed
         from was taken; :meth:`setpoint_ages` then reports its age each time the setpoint is sent.
+
+        For a caller that sends (``caller_sends``) the setpoint is sent before this returns, and
+        the stream stops as soon as the calls do.
         """
         q = _vector(quat_W_B_wxyz, 4, "quat_W_B_wxyz")
         thrust_N = float(thrust_N)
@@ -524,7 +561,7 @@ class Px4Link:
             except ValueError:
                 reason = f"quaternion {q.tolist()} cannot be normalized"
         if reason is None:
-            q_ned = tuple(float(c) for c in quat_enu_flu_to_ned_frd(q))
+            q_ned = tuple(quat_enu_flu_to_ned_frd(q).tolist())
             thrust = float(self._thrust_model.normalized(thrust_N))
             if not _finite((*q_ned, thrust)):  # defence in depth: never stream a non-finite value
                 reason = f"conversion gave non-finite q {q_ned} / thrust {thrust}"
@@ -534,8 +571,15 @@ class Px4Link:
             self._warn("setpoint", f"attitude setpoint rejected ({reason}); the last valid one "
                                    f"stays in force")
             return False
+        now = time.monotonic()
         with self._lock:
-            self._setpoint = _Setpoint(q_ned, thrust, time.monotonic(), source_stamp_s)
+            previous = self._setpoint
+            if self._caller_sends and previous is not None and \
+                    now - previous.stamp_s > self.config.setpoint_timeout_s:
+                self._stream_started_s = None  # the calls had stopped: a new stream starts
+            self._setpoint = _Setpoint(q_ned, thrust, now, source_stamp_s)
+        if self._caller_sends:
+            self._send_setpoint()
         return True
 
     def _setpoint_loop(self) -> None:
@@ -544,9 +588,11 @@ class Px4Link:
             self._log.warning("setpoint sender: %s", refused)
         period = 1.0 / self.config.setpoint_rate_hz
         deadline = time.monotonic()
-        while not self._stop.is_set():
+        while True:
             delay = deadline - time.monotonic()
-            if delay > 0.0 and self._stop.wait(delay):
+            if delay > 0.0:
+                time.sleep(delay)  # half the CPU of an Event.wait; stop() waits one period at most
+            if self._stop.is_set():
                 return
             self._send_setpoint()
             deadline, skipped = next_deadline(deadline, period, time.monotonic())
@@ -630,17 +676,27 @@ class Px4Link:
                 self._mocap_rejected += 1
             self._warn("mocap", f"MOCAP pose rejected ({reason})")
             return False
-        nan3 = (math.nan, math.nan, math.nan)
-        # Velocity in the child frame: v_FRD = T_FLU_FRD·R_W_Bᵀ·v_W.
-        v_frd = nan3 if v is None else tuple(vec_flu_to_frd(quat_to_R(q).T @ v).tolist())
-        w_frd = nan3 if w is None else tuple(vec_flu_to_frd(w).tolist())
         with self._lock:
             self._mocap_seq += 1
-            self._mocap = _MocapPose(
-                seq=self._mocap_seq, stamp_s=stamp_s, p_ned=tuple(vec_enu_to_ned(p).tolist()),
-                q_ned_frd=tuple(quat_enu_flu_to_ned_frd(q).tolist()), v_frd=v_frd,
-                omega_frd=w_frd)
+            self._mocap = _MocapPose(self._mocap_seq, stamp_s, p, q, v, w)
         return True
+
+    def _odometry_covariances(self) -> tuple[list[float], list[float], list[float]]:
+        """ODOMETRY's pose_covariance, velocity_covariance, and velocity_covariance of a pose
+        without velocity: upper triangles of the 6×6 (x, y, z, roll, pitch, yaw), row-major,
+        the variances at the indices PX4 reads; NaN first: unknown."""
+        cfg = self.config
+        pose_cov = [0.0] * 21
+        for i in (0, 6, 11):
+            pose_cov[i] = cfg.mocap_position_std_m ** 2
+        for i in (15, 18, 20):
+            pose_cov[i] = cfg.mocap_attitude_std_rad ** 2
+        vel_cov = [0.0] * 21
+        for i in (0, 6, 11):
+            vel_cov[i] = cfg.mocap_velocity_std_m_s ** 2
+        for i in (15, 18, 20):
+            vel_cov[i] = math.nan
+        return pose_cov, vel_cov, [math.nan] + [0.0] * 20
 
     def _send_odometry(self, now: float) -> None:
         cfg = self.config
@@ -659,26 +715,20 @@ class Px4Link:
             self._log.info("MOCAP fresh again: ODOMETRY forwarding resumed")
         if pose.seq == self._mocap_sent_seq:
             return  # each pose once: EKF2 must not fuse a measurement twice
-        var_p, var_a = cfg.mocap_position_std_m ** 2, cfg.mocap_attitude_std_rad ** 2
-        pose_cov = [0.0] * 21  # upper triangle of the 6×6 (x, y, z, roll, pitch, yaw), row-major
-        for i in (0, 6, 11):
-            pose_cov[i] = var_p
-        for i in (15, 18, 20):
-            pose_cov[i] = var_a
-        vel_cov = [0.0] * 21
-        if math.isnan(pose.v_frd[0]):
-            vel_cov[0] = math.nan  # NaN first element: velocity covariance unknown
-        else:
-            for i in (0, 6, 11):
-                vel_cov[i] = cfg.mocap_velocity_std_m_s ** 2
-            for i in (15, 18, 20):
-                vel_cov[i] = math.nan
+        nan3 = [math.nan] * 3
+        q = pose.quat_W_B_wxyz
+        # Velocity in the child frame: v_FRD = T_FLU_FRD·R_W_Bᵀ·v_W.
+        v_frd = nan3 if pose.v_W_B is None else \
+            vec_flu_to_frd(quat_to_R(q).T @ pose.v_W_B).tolist()
+        w_frd = nan3 if pose.omega_B is None else vec_flu_to_frd(pose.omega_B).tolist()
         time_usec = int(max(0.0, pose.stamp_s - self._t0) * 1e6)
         with self._io:
             self._conn.mav.odometry_send(
                 time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-                *pose.p_ned, pose.q_ned_frd, *pose.v_frd, *pose.omega_frd, pose_cov, vel_cov,
-                0, mavlink.MAV_ESTIMATOR_TYPE_VISION, 100)
+                *vec_enu_to_ned(pose.p_W_B).tolist(), quat_enu_flu_to_ned_frd(q).tolist(),
+                *v_frd, *w_frd, self._pose_cov,
+                self._vel_cov_unknown if pose.v_W_B is None else self._vel_cov, 0,
+                mavlink.MAV_ESTIMATOR_TYPE_VISION, 100)
         self._mocap_sent_seq = pose.seq
         with self._lock:
             self._odometry_sent += 1
@@ -830,14 +880,25 @@ class Px4Link:
 
     # --- commands ----------------------------------------------------------------------------
 
-    def start_offboard(self) -> None:
+    @property
+    def kills(self) -> int:
+        """:meth:`kill` calls so far: pass it as ``kills_seen`` to a command sequence to abort it
+        also for a kill that comes before the sequence starts."""
+        return self._kills
+
+    def start_offboard(self, kills_seen: int | None = None) -> None:
         """The offboard hand-shake: with the setpoint stream running for > offboard_stream_s,
         switch to OFFBOARD, wait for the HEARTBEAT to show it, arm, wait for armed.
-        Raises Px4LinkError (Px4CommandError for a refused command) naming the failed step."""
+        Raises Px4LinkError (Px4CommandError for a refused command) naming the failed step, and
+        Px4Aborted at once when a :meth:`kill` comes (after ``kills_seen`` kills; default: the
+        count at the call): the arm command is then never sent, or was sent before the kill's
+        disarm."""
         cfg = self.config
+        kills_seen = self._kills if kills_seen is None else kills_seen
         with self._command_lock:
             self._require_target("start_offboard")
             while True:
+                self._check_kills(kills_seen, "start_offboard")
                 streamed = self._streamed_s()
                 if streamed is None:
                     raise Px4LinkError(
@@ -848,18 +909,23 @@ class Px4Link:
                 if self._stop.wait(min(cfg.offboard_stream_s - streamed + 0.01, 0.05)):
                     raise Px4LinkError("start_offboard: link stopped")
             self._command(mavlink.MAV_CMD_DO_SET_MODE,
-                          (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0))
+                          (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0),
+                          kills_seen=kills_seen)
             self._wait_heartbeat(lambda: px4_mode_decode(self._custom_mode)[0]
-                                 == PX4_MAIN_MODE_OFFBOARD, "mode OFFBOARD")
-            self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
-            self._wait_heartbeat(lambda: self._armed, "armed")
+                                 == PX4_MAIN_MODE_OFFBOARD, "mode OFFBOARD", kills_seen)
+            self._arm(kills_seen)
         self._log.info("OFFBOARD and armed")
 
-    def arm(self) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM(1); returns once the HEARTBEAT shows armed."""
+    def arm(self, kills_seen: int | None = None) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1); returns once the HEARTBEAT shows armed. A
+        :meth:`kill` aborts it as it does :meth:`start_offboard`."""
+        kills_seen = self._kills if kills_seen is None else kills_seen
         with self._command_lock:
-            self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0))
-            self._wait_heartbeat(lambda: self._armed, "armed")
+            self._arm(kills_seen)
+
+    def _arm(self, kills_seen: int) -> None:
+        self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0), kills_seen=kills_seen)
+        self._wait_heartbeat(lambda: self._armed, "armed", kills_seen)
 
     def disarm(self) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(0) (PX4 refuses it in flight); returns once disarmed."""
@@ -867,24 +933,35 @@ class Px4Link:
             self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
             self._wait_heartbeat(lambda: not self._armed, "disarmed")
 
-    def land(self) -> None:
+    def land(self, kills_seen: int | None = None) -> None:
         """Switch to AUTO.LAND (MAV_CMD_DO_SET_MODE, custom main 4 sub 6); returns once the
         HEARTBEAT shows it. PX4 documents both this mode switch and MAV_CMD_NAV_LAND; the mode
-        switch is used because the HEARTBEAT confirms it."""
+        switch is used because the HEARTBEAT confirms it. A :meth:`kill` aborts it as it does
+        :meth:`start_offboard`."""
+        kills_seen = self._kills if kills_seen is None else kills_seen
         with self._command_lock:
             self._command(mavlink.MAV_CMD_DO_SET_MODE,
                           (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_AUTO,
-                           PX4_AUTO_SUB_MODE_LAND))
+                           PX4_AUTO_SUB_MODE_LAND), kills_seen=kills_seen)
             self._wait_heartbeat(lambda: px4_mode_decode(self._custom_mode)
                                  == (PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LAND),
-                                 "mode AUTO.LAND")
+                                 "mode AUTO.LAND", kills_seen)
 
     def kill(self) -> None:
         """Forced disarm (COMPONENT_ARM_DISARM param1 0, param2 21196): stops the motors, in
-        flight too. Sent at once, not queued behind a running command; returns on ACCEPTED."""
+        flight too. Sent at once, not queued behind a running command, which it aborts (see
+        :class:`Px4Aborted`); returns on ACCEPTED."""
+        with self._changed:
+            self._kills += 1
+            self._changed.notify_all()
         self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_DISARM_MAGIC),
                       attempt_timeout_s=min(self.config.command_timeout_s,
                                             _KILL_ATTEMPT_TIMEOUT_S))
+
+    def _check_kills(self, kills_seen: int | None, what: str) -> None:
+        """Raise Px4Aborted if kill() was called since ``kills_seen`` (None: never aborted)."""
+        if kills_seen is not None and self._kills != kills_seen:
+            raise Px4Aborted(f"{what}: aborted by a kill")
 
     def _streamed_s(self) -> float | None:
         """How long the setpoint stream has run (0 before its first tick), or None when there is
@@ -905,8 +982,10 @@ class Px4Link:
         return target
 
     def _command(self, command: int, params: Sequence[float], *,
-                 attempt_timeout_s: float | None = None) -> None:
-        """COMMAND_LONG to the autopilot until ACCEPTED; raises Px4CommandError otherwise."""
+                 attempt_timeout_s: float | None = None, kills_seen: int | None = None) -> None:
+        """COMMAND_LONG to the autopilot until ACCEPTED; raises Px4CommandError otherwise, and
+        Px4Aborted once kill() is called after ``kills_seen`` kills (nothing is sent after it:
+        the kill counts up before it sends, and the check and the send share the I/O lock)."""
         cfg = self.config
         name = mav_cmd_name(command)
         target = self._require_target(name)
@@ -921,10 +1000,12 @@ class Px4Link:
             for attempt in range(cfg.command_retries + 1):
                 if not in_progress:
                     with self._io:
+                        self._check_kills(kills_seen, name)
                         self._conn.mav.command_long_send(target[0], target[1], command,
                                                          attempt, *p)
                 deadline = time.monotonic() + timeout_s
                 while not self._stop.is_set():
+                    self._check_kills(kills_seen, name)
                     remaining = deadline - time.monotonic()
                     if remaining <= 0.0:
                         break
@@ -962,12 +1043,15 @@ class Px4Link:
             texts = [t.text for t in list(self._statustexts)[len(self._statustexts) - new:]]
         return reason + (f"; autopilot said: {' | '.join(texts)}" if texts else "")
 
-    def _wait_heartbeat(self, predicate: Callable[[], bool], what: str) -> None:
-        """Wait (confirm_timeout_s) for the HEARTBEAT to satisfy ``predicate`` (under the lock)."""
+    def _wait_heartbeat(self, predicate: Callable[[], bool], what: str,
+                        kills_seen: int | None = None) -> None:
+        """Wait (confirm_timeout_s) for the HEARTBEAT to satisfy ``predicate`` (under the lock);
+        a kill() since ``kills_seen`` raises Px4Aborted at once."""
         timeout_s = self.config.confirm_timeout_s
         deadline = time.monotonic() + timeout_s
         with self._changed:
             while not predicate():
+                self._check_kills(kills_seen, f"waiting for {what}")
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0 or self._stopped:
                     main, sub = px4_mode_decode(self._custom_mode)

@@ -15,8 +15,9 @@ disarmed; ``killed`` (service ``kill``: motors stopped at once) is final.
 Publishes, every ``log_every_n_ticks`` ticks, the setpoint it sent: ``setpoint/attitude``
 (QuaternionStamped, FLU body in ENU world) and ``setpoint/thrust`` (WrenchStamped, force.z =
 collective thrust in N); and ``estimates`` (Float64MultiArray, labels in
-``layout.dim[0].label``) at a fifth of that rate. (On a small ground station every message a
-Python node handles costs; the link itself sends every setpoint at ``rate_hz``.)
+``layout.dim[0].label``) at a fifth of that rate, each only while somebody subscribes. (On a
+small ground station every message a Python node handles costs; every tick sends its setpoint to
+PX4 itself, at ``rate_hz``.)
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from ..core.params import param, section
 from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
 from ..core.uav_control import UavControlConfig, UavPositionController
-from ..drivers.px4_link import Px4Link, Px4LinkConfig, Px4LinkError
+from ..drivers.px4_link import Px4Aborted, Px4Link, Px4LinkConfig, Px4LinkError
 from ..drivers.timing import make_thread_realtime, next_deadline
 from .common import (
     COMMAND_QOS,
@@ -63,7 +64,6 @@ from .msgs import (
     PointReference,
     from_odometry,
     from_point_reference,
-    quat_msg,
 )
 from .ros_params import ParamBinding
 
@@ -84,9 +84,10 @@ class UavControllerNodeConfig:
                                    description="publish setpoint/* every n-th tick (4: 50 Hz) "
                                                "and estimates every 5n-th")
     realtime_priority: int = param(0, min=0, max=99, read_only=True,
-                                   description="SCHED_FIFO priority of the control loop thread "
-                                               "(0: normal scheduling; see also "
-                                               "link.sender_realtime_priority)")
+                                   description="SCHED_FIFO priority of the control loop thread, "
+                                               "which sends the setpoints itself (0: normal "
+                                               "scheduling; link.setpoint_rate_hz and "
+                                               "link.sender_realtime_priority do not apply)")
     forward_mocap: bool = param(True, read_only=True,
                                 description="forward odometry to PX4's EKF2 (ODOMETRY)")
     controller: UavControlConfig = section(UavControlConfig)
@@ -114,13 +115,15 @@ class UavControllerNode(Node):
         self.params.check_undeclared()
         cfg: UavControllerNodeConfig = self.params.config
         self.controller = UavPositionController(cfg.controller, cfg.gravity_m_s2)
-        self.link = Px4Link(cfg.link)
+        self.link = Px4Link(cfg.link, caller_sends=True)  # each tick sends its setpoint
         self._lock = threading.Lock()
         self.state = FlightState.IDLE
         self._odom: OdometrySample | None = None
         self._ref: PointReference | None = None
         self._held_ref: PointReference | None = None
         self._odom_rate = RateMeter()
+        self._euler_of: OdometrySample | None = None  # (loop thread) the sample of _euler_zxy
+        self._euler_zxy = np.zeros(3)
         self._ticks = 0
         self._late_ticks = 0
         self._error = ("", -math.inf)  # (what went wrong, ROS time)
@@ -132,15 +135,27 @@ class UavControllerNode(Node):
         self._att_pub = self.create_publisher(QuaternionStamped, "setpoint/attitude", 10)
         self._thrust_pub = self.create_publisher(WrenchStamped, "setpoint/thrust", 10)
         self._est_pub = self.create_publisher(Float64MultiArray, "estimates", 10)
+        # (loop thread) one message of each, refilled: a publish copies it out
+        self._att_msg = QuaternionStamped()
+        self._att_msg.header.frame_id = WORLD_FRAME
+        self._thrust_msg = WrenchStamped()
+        self._thrust_msg.header.frame_id = BASE_FRAME
+        self._est_msg = Float64MultiArray()
+        self._est_msg.layout.dim = [MultiArrayDimension(label=",".join(ESTIMATE_LABELS),
+                                                        size=len(ESTIMATE_LABELS),
+                                                        stride=len(ESTIMATE_LABELS))]
         self._start_pub = self.create_publisher(Header, "mission/start", LATCHED_QOS)
-        # the services block (the offboard hand-shake takes seconds): they live on a node of
-        # their own, in a thread of their own, so odometry keeps flowing meanwhile
-        # (not renamed by a `__node:=` remap meant for this node: no global arguments)
+        # arm and land block (the offboard hand-shake takes seconds): they live on a node of
+        # their own, in a thread of their own, so odometry keeps flowing meanwhile (not renamed
+        # by a `__node:=` remap meant for this node: no global arguments). kill stays on this
+        # node, whose other callbacks never block: it is served while arm or land runs, and
+        # aborts them (Px4Aborted).
         self._commands = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),
                               start_parameter_services=False, use_global_arguments=False)
         for name, handler in (("arm", self._srv_arm), ("start_mission", self._srv_start),
-                              ("land", self._srv_land), ("kill", self._srv_kill)):
+                              ("land", self._srv_land)):
             self._commands.create_service(Trigger, name, handler)
+        self.create_service(Trigger, "kill", self._srv_kill)
         self._commands_spin = SpinThread(self._commands, name="uav_commands")
         self.link.start()
         self._stop = threading.Event()
@@ -161,7 +176,8 @@ class UavControllerNode(Node):
                 self._report(f"control step failed: {err!r}", log=True)
             deadline, skipped = next_deadline(deadline, self._dt, time.monotonic())
             self._late_ticks += skipped
-            self._stop.wait(max(0.0, deadline - time.monotonic()))
+            # half the CPU of an Event.wait; close() waits one period at most
+            time.sleep(max(0.0, deadline - time.monotonic()))
 
     def _report(self, what: str, log: bool = False) -> None:
         """An error for the diagnostics (shown for 5 s)."""
@@ -214,11 +230,19 @@ class UavControllerNode(Node):
             self.get_logger().warning("UAV reference stale: holding its last position")
         return self._held_ref
 
+    def _euler(self, odom: OdometrySample) -> np.ndarray:
+        """(loop thread) Θ = (φ, θ, ψ) (rad, z-x-y) of the sample, computed once per sample."""
+        if odom is not self._euler_of:
+            self._euler_of = odom
+            self._euler_zxy = R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))
+        return self._euler_zxy
+
     def _tick(self) -> None:
         now = ros_now_s(self)
         self._ticks += 1
         with self._lock:
             state = self.state
+            odom = self._odom
             if state == FlightState.FLYING and \
                     self._odometry_age(now) > self.params.config.odometry_timeout_s:
                 self._failsafe_land(f"odometry {self._odometry_age(now):.2f} s old in flight")
@@ -228,16 +252,14 @@ class UavControllerNode(Node):
                     self.state = FlightState.IDLE
                     self.get_logger().info("landed and disarmed: idle")
                 return
-            odom = self._odom
             if state != FlightState.FLYING or odom is None:
                 self._send_idle(now, odom)
                 return
             ref = self._reference(now)
             age = max(0.0, now - odom.stamp_s)
             p = odom.p_W_B + odom.v_W_B * age  # the newest sample predicted to now
-            euler = R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))
-            cmd = self.controller.step(self._dt, p, odom.v_W_B, euler, ref.p_W, ref.v_W,
-                                       ref.a_W, ref.psi)
+            cmd = self.controller.step(self._dt, p, odom.v_W_B, self._euler(odom), ref.p_W,
+                                       ref.v_W, ref.a_W, ref.psi)
         q = R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, cmd.yaw_d))
         if not self.link.set_attitude_setpoint(q, cmd.thrust_N,
                                                ros_to_monotonic_s(odom.stamp_s)):
@@ -247,41 +269,44 @@ class UavControllerNode(Node):
 
     def _send_idle(self, now: float, odom: OdometrySample | None) -> None:
         """Level attitude at the current yaw, zero thrust: keeps the stream up for OFFBOARD."""
-        yaw = 0.0 if odom is None else R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))[2]
+        yaw = 0.0 if odom is None else self._euler(odom)[2]
         q = R_to_quat(euler_zxy_to_R(0.0, 0.0, yaw))
         self.link.set_attitude_setpoint(q, 0.0)
         self._publish_setpoint(now, q, 0.0)
 
     def _publish_setpoint(self, now: float, q: np.ndarray, thrust_N: float) -> None:
+        """Every n-th tick, to the topics somebody subscribes to (nothing is built for none)."""
         every = self.params.config.log_every_n_ticks
         if self._ticks % every:
             return
         stamp = s_to_stamp(now)
-        att = QuaternionStamped()
-        att.header.stamp, att.header.frame_id = stamp, WORLD_FRAME
-        att.quaternion = quat_msg(q)
-        self._att_pub.publish(att)
-        wrench = WrenchStamped()
-        wrench.header.stamp, wrench.header.frame_id = stamp, BASE_FRAME
-        wrench.wrench.force.z = float(thrust_N)
-        self._thrust_pub.publish(wrench)
-        if self._ticks % (5 * every) == 0:
+        if self._att_pub.get_subscription_count():
+            att = self._att_msg
+            att.header.stamp = stamp
+            quat = att.quaternion
+            quat.w, quat.x, quat.y, quat.z = q.tolist()
+            self._att_pub.publish(att)
+        if self._thrust_pub.get_subscription_count():
+            wrench = self._thrust_msg
+            wrench.header.stamp = stamp
+            wrench.wrench.force.z = float(thrust_N)
+            self._thrust_pub.publish(wrench)
+        if self._ticks % (5 * every) == 0 and self._est_pub.get_subscription_count():
             est = self.controller.estimates()
-            values = [float(est["m_hat_kg"]), *map(float, est["Fq_hat_N"])]
-            msg = Float64MultiArray(data=values)
-            msg.layout.dim = [MultiArrayDimension(label=",".join(ESTIMATE_LABELS),
-                                                  size=len(values), stride=len(values))]
-            self._est_pub.publish(msg)
+            self._est_msg.data = [float(est["m_hat_kg"]), *est["Fq_hat_N"].tolist()]
+            self._est_pub.publish(self._est_msg)
 
     def _failsafe_land(self, reason: str) -> None:
         """(lock held) Hand the vehicle to PX4's AUTO.LAND."""
         self.state = FlightState.LANDING
         self._report(f"failsafe: {reason}: landing", log=True)
-        threading.Thread(target=self._land_quietly, daemon=True).start()
+        threading.Thread(target=self._land_quietly, args=(self.link.kills,), daemon=True).start()
 
-    def _land_quietly(self) -> None:
+    def _land_quietly(self, kills_seen: int) -> None:
         try:
-            self.link.land()
+            self.link.land(kills_seen)
+        except Px4Aborted:
+            self.get_logger().warning("failsafe landing aborted by a kill")
         except Px4LinkError as err:
             self._report(f"failsafe landing refused by PX4: {err}", log=True)
 
@@ -309,17 +334,23 @@ class UavControllerNode(Node):
     def _srv_arm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             refusal = self._refusal(ros_now_s(self))
+            kills = self.link.kills  # a kill from now on aborts the hand-shake
         if refusal is None:
             try:
-                self.link.start_offboard()  # OFFBOARD, then arm, each confirmed by PX4
+                self.link.start_offboard(kills)  # OFFBOARD, then arm, each confirmed by PX4
+            except Px4Aborted as err:
+                refusal = str(err)
             except Px4LinkError as err:
                 refusal = f"PX4 refused: {err}"
+        with self._lock:
+            if refusal is None and self.state != FlightState.IDLE:  # a kill came at the end
+                refusal = f"armed, but the state is {self.state.value} now"
+            if refusal is None:
+                self.state = FlightState.ARMED
         if refusal is not None:
             self.get_logger().error(f"arm refused: {refusal}")
             response.success, response.message = False, refusal
             return response
-        with self._lock:
-            self.state = FlightState.ARMED
         response.success, response.message = True, "armed in OFFBOARD"
         return response
 
@@ -338,8 +369,16 @@ class UavControllerNode(Node):
 
     def _srv_land(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
+        with self._lock:
+            if self.state == FlightState.KILLED:
+                response.success, response.message = False, "cannot land in state killed"
+                return response
+            kills = self.link.kills  # a kill from now on aborts the mode switch
         try:
-            self.link.land()
+            self.link.land(kills)
+        except Px4Aborted as err:
+            response.success, response.message = False, str(err)
+            return response
         except Px4LinkError as err:
             response.success, response.message = False, f"PX4 refused: {err}"
             return response
@@ -381,8 +420,8 @@ class UavControllerNode(Node):
                   "loop_late_ticks": self._late_ticks,
                   "setpoints_rejected": link.setpoints_rejected}
         if ages.size:
-            values["sample_age_p50_ms"] = float(1e3 * np.percentile(ages, 50))
-            values["sample_age_p99_ms"] = float(1e3 * np.percentile(ages, 99))
+            p50, p99 = (1e3 * np.percentile(ages, (50, 99))).tolist()
+            values["sample_age_p50_ms"], values["sample_age_p99_ms"] = p50, p99
         px4 = status("px4_link", OK if link.link_alive else ERROR, link.link_reason or link.mode,
                      **values)
         return [controller, px4]

@@ -179,6 +179,10 @@ class Px4EmulatorConfig:
     deny_mode_change: bool = param(False, description="test hook: refuse every DO_SET_MODE")
     deny_arming: bool = param(False, description="test hook: refuse arming")
     ignore_commands: bool = param(False, description="test hook: no COMMAND_ACK, no action")
+    mode_change_delay_s: float = param(0.0, units="s", min=0.0,
+                                       description="test hook: act on and acknowledge DO_SET_MODE "
+                                                   "this late (other commands are answered "
+                                                   "meanwhile)")
 
     def __post_init__(self) -> None:
         try:
@@ -261,14 +265,16 @@ class _Shared:
     setpoints_received: int = 0
     unsupported_setpoints: int = 0
     odometry_received: int = 0
-    last_odometry: dict | None = None
+    last_odometry: mav.MAVLink_odometry_message | None = None
     gcs_heartbeats: int = 0
     commands_received: int = 0
     rejected_unsigned: int = 0
     rejected_bad_signature: int = 0
-    target_q_ned_frd: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
-    target_rates_frd: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    target_thrust: float = 0.0
+    # the controllers' targets as the physics thread leaves them (ENU/FLU, N); converted to
+    # NED/FRD and normalized thrust only when ATTITUDE_TARGET is sent
+    target_q_W_B: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
+    target_rates_B: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    target_thrust_N: float = 0.0
     battery_used_Ah: float = 0.0
     battery_voltage_V: float = 0.0
     battery_current_A: float = 0.0
@@ -412,7 +418,7 @@ class Px4Emulator:
                 setpoints_received=sh.setpoints_received,
                 unsupported_setpoints=sh.unsupported_setpoints,
                 odometry_received=sh.odometry_received,
-                last_odometry=sh.last_odometry,
+                last_odometry=None if sh.last_odometry is None else sh.last_odometry.to_dict(),
                 gcs_heartbeats=sh.gcs_heartbeats,
                 commands_received=sh.commands_received,
                 rejected_unsigned=sh.rejected_unsigned,
@@ -539,9 +545,7 @@ class Px4Emulator:
                                                         - cfg.battery_cell_empty_V)
             sh.battery_voltage_V = cfg.battery_cells * cell - cfg.battery_resistance_ohm * current
             sh.battery_current_A = current
-            sh.target_q_ned_frd = quat_enu_flu_to_ned_frd(q_sp_W_B)
-            sh.target_rates_frd = vec_flu_to_frd(rate_sp_B)
-            sh.target_thrust = self._thrust.normalized(thrust_N)
+            sh.target_q_W_B, sh.target_rates_B, sh.target_thrust_N = q_sp_W_B, rate_sp_B, thrust_N
 
     # -- receive thread ------------------------------------------------------------------------
 
@@ -579,7 +583,7 @@ class Px4Emulator:
         elif kind == "ODOMETRY":
             with self._lock:
                 self._sh.odometry_received += 1
-                self._sh.last_odometry = msg.to_dict()
+                self._sh.last_odometry = msg  # as a dict in status(): 120 Hz here
         elif kind == "HEARTBEAT":
             with self._lock:
                 self._sh.gcs_heartbeats += 1
@@ -624,6 +628,17 @@ class Px4Emulator:
         with self._lock:
             self._sh.commands_received += 1
         if self.config.ignore_commands:
+            return
+        if msg.command == mav.MAV_CMD_DO_SET_MODE and self.config.mode_change_delay_s > 0.0:
+            timer = threading.Timer(self.config.mode_change_delay_s, self._answer, args=(msg,))
+            timer.daemon = True
+            timer.start()
+            return
+        self._answer(msg)
+
+    def _answer(self, msg) -> None:
+        """Act on a command and acknowledge it."""
+        if not self._active:
             return
         command = msg.command
         params = (msg.param1, msg.param2, msg.param3, msg.param4)
@@ -755,9 +770,10 @@ class Px4Emulator:
         self._conn.mav.attitude_send(t_ms, roll, pitch, yaw, p, q, r)
         with self._lock:
             sh = self._sh
-            q_sp, rates, thrust = sh.target_q_ned_frd, sh.target_rates_frd, sh.target_thrust
-        self._conn.mav.attitude_target_send(t_ms, 0, [float(v) for v in q_sp], *map(float, rates),
-                                            float(thrust))
+            q_sp, rates, thrust_N = sh.target_q_W_B, sh.target_rates_B, sh.target_thrust_N
+        self._conn.mav.attitude_target_send(t_ms, 0, quat_enu_flu_to_ned_frd(q_sp).tolist(),
+                                            *vec_flu_to_frd(rates).tolist(),
+                                            float(self._thrust.normalized(thrust_N)))
 
     def _send_sys_status(self) -> None:
         cfg = self.config

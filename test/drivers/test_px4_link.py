@@ -39,6 +39,7 @@ from aerial_manip_ros.drivers.mavlink_util import (
     px4_mode_name,
 )
 from aerial_manip_ros.drivers.px4_link import (
+    Px4Aborted,
     Px4CommandError,
     Px4CommandTimeout,
     Px4Link,
@@ -227,9 +228,10 @@ def make_link(udp_port: int) -> Iterator[Callable[..., Px4Link]]:
     links: list[Px4Link] = []
 
     def make(start: bool = True, on_link_change: Callable[[bool, str], None] | None = None,
-             **overrides: Any) -> Px4Link:
+             caller_sends: bool = False, **overrides: Any) -> Px4Link:
         data = {"url": f"udpin:127.0.0.1:{udp_port}", **FAST_LINK, **overrides}
-        link = Px4Link(load(Px4LinkConfig, data, "px4_link"), on_link_change=on_link_change)
+        link = Px4Link(load(Px4LinkConfig, data, "px4_link"), on_link_change=on_link_change,
+                       caller_sends=caller_sends)
         links.append(link)
         if start:
             link.start()
@@ -579,6 +581,41 @@ def test_setpoints_stream_at_about_200_hz_on_absolute_deadlines(linked):
     assert np.mean(dt_ms <= 1) < 0.05  # no bursts
 
 
+def test_a_caller_that_sends_sends_each_setpoint_once_at_once_and_can_go_offboard(make_link,
+                                                                                make_fake):
+    link = make_link(caller_sends=True)
+    fake = make_fake()
+    assert link.wait_for_autopilot(2.0) == (1, 1)
+    assert "px4_link.setpoints" not in [t.name for t in threading.enumerate()]
+    t0 = time.monotonic()
+    for i in range(20):
+        assert link.set_attitude_setpoint(LEVEL, 10.0 + i)
+        time.sleep(0.01)
+    time.sleep(0.2)  # a sender thread would have repeated the last one 40 times by now
+    thrust = ThrustModel(link.config.thrust)
+    got = [m.thrust for m in setpoints(fake, t0)]
+    assert got == pytest.approx([thrust.normalized(10.0 + i) for i in range(20)], abs=F32_TOL)
+    assert link.state().setpoints_sent == 20
+    with feeding(link):
+        link.start_offboard()  # the stream of the calls, long enough for PX4
+        assert link.state().armed and link.state().mode == "OFFBOARD"
+
+
+def test_a_caller_that_sends_restarts_the_stream_after_a_pause(make_link, make_fake):
+    link = make_link(caller_sends=True)
+    fake = make_fake()
+    assert link.wait_for_autopilot(2.0) == (1, 1)
+    with feeding(link):
+        time.sleep(link.config.offboard_stream_s)
+    time.sleep(link.config.setpoint_timeout_s + 0.1)  # the calls stop: so does the stream
+    assert link.stream_started_s is None and link.state().stream_started_s is None
+    with feeding(link):
+        t0 = time.monotonic()
+        link.start_offboard()
+        requested = [t for t, m in fake.received("COMMAND_LONG") if m.command == 176][0]
+    assert requested - t0 > link.config.offboard_stream_s - 0.05  # the new stream, not the old
+
+
 def test_non_finite_or_unnormalizable_setpoints_are_never_sent(linked):
     link, fake = linked
     model = ThrustModel(link.config.thrust)
@@ -716,27 +753,69 @@ def test_land_disarm_and_kill_send_what_px4_expects(linked):
     assert got == [(176, 1.0, 4.0, 6.0), (400, 0.0, 0.0, 0.0), (400, 0.0, 21196.0, 0.0)]
 
 
-def test_kill_is_not_queued_behind_a_command_waiting_for_its_ack(linked):
-    link, fake = linked
-    fake.set_mode(6, 0, armed=True)
-    fake.responses[176] = None  # land() will wait through all its attempts
+def in_thread(call: Callable[[], None]) -> tuple[threading.Thread, list[Exception]]:
+    """``call()`` started in a thread; the list receives the Px4LinkError it raises."""
     errors: list[Exception] = []
 
-    def land() -> None:
+    def run() -> None:
         try:
-            link.land()
+            call()
         except Px4LinkError as err:
             errors.append(err)
 
-    thread = threading.Thread(target=land)
+    thread = threading.Thread(target=run)
     thread.start()
+    return thread, errors
+
+
+def test_kill_is_not_queued_behind_a_command_waiting_for_its_ack_and_aborts_it(linked):
+    link, fake = linked
+    fake.set_mode(6, 0, armed=True)
+    fake.responses[176] = None  # land() would wait through all its attempts
+    thread, errors = in_thread(link.land)
     assert wait_until(lambda: bool(commands(fake)), 1.0)
     t0 = time.monotonic()
     link.kill()
     assert time.monotonic() - t0 < 0.2
     thread.join()
-    assert len(errors) == 1 and isinstance(errors[0], Px4CommandTimeout)
+    assert time.monotonic() - t0 < link.config.command_timeout_s  # no attempt waited out
+    assert len(errors) == 1 and isinstance(errors[0], Px4Aborted), errors
+    assert [m.command for m in commands(fake)] == [176, 400]  # land not resent after the kill
     assert not fake.armed
+
+
+@pytest.mark.parametrize("stage", ["mode-ack", "mode-heartbeat"])
+def test_a_kill_during_the_offboard_handshake_aborts_it_before_the_arm_command(linked, stage):
+    link, fake = linked
+    if stage == "mode-ack":
+        fake.responses[176] = [(0.5, ACCEPTED)]  # the answer comes after the kill
+    else:
+        fake.apply_commands = False  # accepted, but the HEARTBEAT never shows OFFBOARD
+    with feeding(link):
+        thread, errors = in_thread(link.start_offboard)
+        assert wait_until(lambda: bool(commands(fake)), link.config.offboard_stream_s + 1.0)
+        if stage == "mode-heartbeat":
+            time.sleep(0.1)  # the ACK is in: the link waits for the HEARTBEAT now
+        link.kill()
+        t0 = time.monotonic()
+        thread.join()
+        assert time.monotonic() - t0 < 0.2
+        assert len(errors) == 1 and isinstance(errors[0], Px4Aborted), errors
+        time.sleep(0.6)  # past the late answer of the mode-ack stage
+        got = [(m.command, m.param1, m.param2) for m in commands(fake)]
+        assert got == [(176, 1.0, 6.0), (400, 0.0, 21196.0)]  # no arm command
+        assert not fake.armed and not link.state().armed
+
+
+def test_a_kill_before_a_sequence_starts_aborts_it_when_its_count_was_read_before(linked):
+    link, fake = linked
+    kills = link.kills
+    link.kill()
+    with pytest.raises(Px4Aborted, match="aborted by a kill"):
+        link.arm(kills)
+    assert [m.param1 for m in commands(fake)] == [0.0]  # the kill only
+    link.arm()  # a new sequence, after the kill: arms
+    assert link.state().armed
 
 
 # --- MOCAP -------------------------------------------------------------------------------------
