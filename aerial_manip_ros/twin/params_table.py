@@ -247,14 +247,23 @@ def nodes_markdown() -> list[str]:
         "Read-only parameters apply at start-up; the others can change at run time",
         "(`ros2 param set`), checked against the whole configuration first.",
     ]
+    from ..nodes.common import ProcessConfig
+
+    lines += ["", "### every node", "",
+              "Declared on each node process by `run_node` (the recorder and the player too).",
+              *_table(iter_ros_params(ProcessConfig))]
     for node in NODES:
-        lines += ["", f"### `{node}`", "",
-                  "| parameter | type | default | units | range | read-only | description |",
-                  "|---|---|---|---|---|---|---|"]
-        for row in node_params(node):
-            lines.append(_row(f"`{row.name}`", row.ros_type, row.default, row.spec.units,
-                              _ros_range(row), "yes" if row.read_only else "no",
-                              row.spec.description))
+        lines += ["", f"### `{node}`", *_table(node_params(node))]
+    return lines
+
+
+def _table(rows) -> list[str]:
+    lines = ["", "| parameter | type | default | units | range | read-only | description |",
+             "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        lines.append(_row(f"`{row.name}`", row.ros_type, row.default, row.spec.units,
+                          _ros_range(row), "yes" if row.read_only else "no",
+                          row.spec.description))
     return lines
 
 
