@@ -3,7 +3,8 @@
 The bus thread (:class:`~aerial_manip_ros.drivers.xm430_bus.Xm430BusRunner`) reads the joints,
 runs :class:`~aerial_manip_ros.core.arm_control.ArmController` (eqs. 23-25) on the newest arm
 reference and writes Goal Current, all in one 10 ms cycle, then publishes ``joint_states``
-(sensor_msgs/JointState; effort: the servo model's torque of Present Current, N·m).
+(sensor_msgs/JointState; effort: the servo model's torque of Present Current, N·m). Both
+messages are handled as CDR bytes (:mod:`.cdr`), never as Python messages.
 
 With no reference yet, or one older than ``reference_timeout_s``, the arm holds the position it
 had when the reference went missing (zero rates). In a cycle where a joint gave no valid reply
@@ -33,6 +34,7 @@ from ..drivers.xm430_bus import (
     Xm430BusError,
     Xm430BusRunner,
 )
+from .cdr import decode_joint_reference, encode_joint_state
 from .common import (
     COMMAND_QOS,
     ERROR,
@@ -45,7 +47,7 @@ from .common import (
     run_node,
     status,
 )
-from .msgs import JointReference, from_joint_reference, joint_state_msg
+from .msgs import JointReference
 from .ros_params import ParamBinding
 
 
@@ -89,9 +91,8 @@ class ArmControllerNode(Node):
         self._stale_cycles = 0
         self._rate = RateMeter()
         self._pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
-        self._joint_state = JointState()  # rewritten whole every cycle, then published
         self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
-                                 COMMAND_QOS)
+                                 COMMAND_QOS, raw=True)
         self._wait_for_port(cfg.bus.port, cfg.port_wait_s)
         for attempt in range(1, cfg.startup_attempts + 1):
             self.runner = Xm430BusRunner(Xm430Bus(cfg.bus), cfg.rate_hz, command_timeout_s=None,
@@ -119,11 +120,12 @@ class ArmControllerNode(Node):
         with self._lock:
             self.controller.reconfigure(cfg.controller)
 
-    def _on_reference(self, msg: JointTrajectory) -> None:
-        ref = from_joint_reference(msg, self.names)
+    def _on_reference(self, raw: bytes) -> None:
+        ref = decode_joint_reference(raw, self.names)
         if ref is None:
-            self.get_logger().warning(f"arm reference ignored: joints {list(msg.joint_names)} "
-                                      f"(need {list(self.names)}) or a non-finite value")
+            self.get_logger().warning(f"arm reference ignored: malformed, without a point of "
+                                      f"the joints {list(self.names)} or with a non-finite "
+                                      f"value")
             return
         with self._lock:
             self._ref = ref
@@ -158,9 +160,8 @@ class ArmControllerNode(Node):
     def _publish(self, reading: JointReading) -> None:
         """(bus thread) joint_states of this cycle, stamped at the read."""
         stamp = time.time() - (time.monotonic() - reading.stamp_s)
-        self._pub.publish(joint_state_msg(stamp, self.names, reading.eta_rad,
-                                          reading.eta_dot_rad_s, reading.tau_est_Nm,
-                                          out=self._joint_state))
+        self._pub.publish(encode_joint_state(stamp, self.names, reading.eta_rad,
+                                             reading.eta_dot_rad_s, reading.tau_est_Nm))
         self._rate.tick()
 
     def _diagnostics(self):

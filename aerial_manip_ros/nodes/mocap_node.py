@@ -5,8 +5,9 @@ it), maps it from the MOCAP frame to the world (ENU) and the body (FLU), filters
 message stamps (:class:`~aerial_manip_ros.core.mocap_filter.MocapFilter`: constant-velocity
 Kalman filter, gates, stamps that go backwards rejected) and publishes ``odom``
 (nav_msgs/Odometry, ``world`` → ``base_link``, twist in the body, the filter's covariance) once
-per accepted pose. The stream is reported stale in ``diagnostics`` once the newest accepted pose
-is older than ``filter.stale_after_s``.
+per accepted pose (both handled as CDR bytes, :mod:`.cdr`, never as Python messages). The
+stream is reported stale in ``diagnostics`` once the newest accepted pose is older than
+``filter.stale_after_s``.
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from ..core.mocap_filter import MocapFilter, MocapFilterConfig
+from ..core.mocap_filter import REASON_MALFORMED, MocapFilter, MocapFilterConfig
 from ..core.params import param, section
 from ..drivers.timing import ThrottledLog
+from .cdr import decode_pose_stamped, encode_odometry
 from .common import (
     ERROR,
     OK,
@@ -29,10 +31,9 @@ from .common import (
     RateMeter,
     ros_now_s,
     run_node,
-    stamp_to_s,
     status,
 )
-from .msgs import BASE_FRAME, WORLD_FRAME, OdometrySample, odometry_msg
+from .msgs import BASE_FRAME, WORLD_FRAME, OdometrySample
 from .ros_params import ParamBinding
 
 
@@ -54,31 +55,34 @@ class MocapNode(Node):
         cfg: MocapNodeConfig = self.params.config
         self.filter = MocapFilter(cfg.filter)
         self._pub = self.create_publisher(Odometry, "odom", SENSOR_QOS)
-        self._odom = Odometry()  # rewritten whole for every pose, then published
-        self.create_subscription(PoseStamped, "mocap/pose", self._on_pose, SENSOR_QOS)
+        self.create_subscription(PoseStamped, "mocap/pose", self._on_pose, SENSOR_QOS, raw=True)
         self._rate = RateMeter()
         self._throttle = ThrottledLog(None, 1.0)
         self._last_reason = ""
         Diagnostics(self, self._diagnostics)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        p = msg.pose.position
-        q = msg.pose.orientation
-        update = self.filter.update(stamp_to_s(msg.header.stamp), [p.x, p.y, p.z],
-                                    [q.w, q.x, q.y, q.z])
+    def _on_pose(self, raw: bytes) -> None:
+        pose = decode_pose_stamped(raw)
+        if pose is None:  # not the CDR of a PoseStamped: never reaches the filter
+            self._rejected(REASON_MALFORMED)
+            return
+        update = self.filter.update(pose.stamp_s, pose.p_M, pose.quat_M_wxyz)
         if not update.accepted:
-            self._last_reason = update.reason
-            if self._throttle.may(update.reason):
-                self.get_logger().warning(f"MOCAP pose rejected: {update.reason}")
+            self._rejected(update.reason)
             return
         est = self.filter.estimate()
         _, _, twist_cov_B = est.twist_in_body()
         cfg = self.params.config
-        self._pub.publish(odometry_msg(
+        self._pub.publish(encode_odometry(
             OdometrySample(est.stamp_s, est.p_W_B, est.quat_W_B_wxyz, est.v_W_B, est.omega_B,
                            est.pose_covariance, twist_cov_B),
-            cfg.world_frame_id, cfg.body_frame_id, out=self._odom))
+            cfg.world_frame_id, cfg.body_frame_id))
         self._rate.tick()
+
+    def _rejected(self, reason: str) -> None:
+        self._last_reason = reason
+        if self._throttle.may(reason):
+            self.get_logger().warning(f"MOCAP pose rejected: {reason}")
 
     def _diagnostics(self):
         est = self.filter.estimate(ros_now_s(self))

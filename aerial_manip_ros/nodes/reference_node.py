@@ -13,6 +13,9 @@ Outputs at ``rate_hz``: ``reference/uav`` (MultiDOFJointTrajectory: p_W_Bd, ψ_d
 ``reference/ee_desired`` (PointStamped, the end-effector reference in use); ``markers``
 (visualization_msgs/MarkerArray: obstacles as spheres of radius R and r, the end-effector
 path, the UAV reference path) at ``marker_rate_hz``.
+
+Odometry, joint states and the UAV and arm references are handled as CDR bytes (:mod:`.cdr`),
+never as Python messages.
 """
 
 from __future__ import annotations
@@ -24,7 +27,6 @@ import numpy as np
 from geometry_msgs.msg import Point, PointStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
@@ -36,6 +38,12 @@ from ..core.params import param, require, section
 from ..core.rig import RigConfig, RigModel
 from ..core.rotations import R_to_euler_zxy, quat_to_R
 from ..core.trajectory import MissionConfig, MissionTrajectory
+from .cdr import (
+    decode_joint_state,
+    decode_odometry,
+    encode_joint_reference,
+    encode_point_reference,
+)
 from .common import (
     COMMAND_QOS,
     LATCHED_QOS,
@@ -56,11 +64,7 @@ from .msgs import (
     JointReference,
     OdometrySample,
     PointReference,
-    from_joint_state,
-    from_odometry,
     from_point_reference,
-    joint_reference_msg,
-    point_reference_msg,
 )
 from .ros_params import ParamBinding
 
@@ -131,7 +135,7 @@ class ReferenceNode(Node):
         self.mission: MissionTrajectory | None = None
         self._mission_start_s: float | None = None
         self._lock = threading.Lock()
-        # the newest messages, serialized as they came: deserialized (and validated) only at the
+        # the newest messages, serialized as they came: decoded (and validated) only at the
         # tick that uses them (odometry comes at 120 Hz, the tick is at rate_hz)
         self._odom_raw: bytes | None = None
         self._joints_raw: bytes | None = None
@@ -141,10 +145,7 @@ class ReferenceNode(Node):
         self._hold_W_E: np.ndarray | None = None
         self._dt = 1.0 / cfg.rate_hz
         self._rate = RateMeter()
-        # published messages, rewritten in place
-        self._uav_msg: MultiDOFJointTrajectory | None = None
-        self._arm_msg: JointTrajectory | None = None
-        self._ee_msg = PointStamped()
+        self._ee_msg = PointStamped()  # published, rewritten in place
         self._ee_msg.header.frame_id = WORLD_FRAME
         self._markers = MarkerArray(markers=self._obstacle_markers(
             cfg.nsb.subtasks.obstacle_avoidance.obstacles))
@@ -179,12 +180,12 @@ class ReferenceNode(Node):
         the last valid state."""
         raw, self._odom_raw = self._odom_raw, None
         if raw is not None:
-            sample = from_odometry(deserialize_message(raw, Odometry))
+            sample = decode_odometry(raw)
             if sample is not None:
                 self._odom = sample
         raw, self._joints_raw = self._joints_raw, None
         if raw is not None:
-            joints = from_joint_state(deserialize_message(raw, JointState), self.names)
+            joints = decode_joint_state(raw, self.names)
             if joints is not None:
                 self._joints = joints
 
@@ -230,13 +231,11 @@ class ReferenceNode(Node):
                 self.nsb.reset(q)
             p_ed, v_ed = self._ee_reference(now)
         ref = self.nsb.step(self._dt, q, p_ed, v_ed)
-        self._uav_msg = point_reference_msg(PointReference(
+        self._uav_pub.publish(encode_point_reference(PointReference(
             now, ref.p_W_Bd, ref.v_W_Bd, ref.a_W_Bd, ref.psi_d, ref.psi_dot_d, ref.psi_ddot_d),
-            "base_link", out=self._uav_msg)
-        self._uav_pub.publish(self._uav_msg)
-        self._arm_msg = joint_reference_msg(JointReference(
-            now, self.names, ref.eta_d, ref.eta_dot_d, ref.eta_ddot_d), out=self._arm_msg)
-        self._arm_pub.publish(self._arm_msg)
+            "base_link"))
+        self._arm_pub.publish(encode_joint_reference(JointReference(
+            now, self.names, ref.eta_d, ref.eta_dot_d, ref.eta_ddot_d)))
         self._rate.tick()
         if self._rate.count % 2 == 0:  # for the report, which samples at 50 Hz
             ee = self._ee_msg

@@ -41,6 +41,7 @@ from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_
 from ..core.uav_control import UavControlConfig, UavPositionController
 from ..drivers.px4_link import Px4Aborted, Px4Link, Px4LinkConfig, Px4LinkError
 from ..drivers.timing import make_thread_realtime, next_deadline
+from .cdr import decode_odometry, decode_point_reference
 from .common import (
     COMMAND_QOS,
     ERROR,
@@ -57,14 +58,7 @@ from .common import (
     s_to_stamp,
     status,
 )
-from .msgs import (
-    BASE_FRAME,
-    WORLD_FRAME,
-    OdometrySample,
-    PointReference,
-    from_odometry,
-    from_point_reference,
-)
+from .msgs import BASE_FRAME, WORLD_FRAME, OdometrySample, PointReference
 from .ros_params import ParamBinding
 
 
@@ -129,9 +123,10 @@ class UavControllerNode(Node):
         self._error = ("", -math.inf)  # (what went wrong, ROS time)
         self._dt = 1.0 / cfg.rate_hz
 
-        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS)
+        # both decoded from their CDR bytes (.cdr): no Python messages
+        self.create_subscription(Odometry, "odom", self._on_odometry, SENSOR_QOS, raw=True)
         self.create_subscription(MultiDOFJointTrajectory, "reference/uav", self._on_reference,
-                                 COMMAND_QOS)
+                                 COMMAND_QOS, raw=True)
         self._att_pub = self.create_publisher(QuaternionStamped, "setpoint/attitude", 10)
         self._thrust_pub = self.create_publisher(WrenchStamped, "setpoint/thrust", 10)
         self._est_pub = self.create_publisher(Float64MultiArray, "estimates", 10)
@@ -191,10 +186,11 @@ class UavControllerNode(Node):
 
     # -- inputs --------------------------------------------------------------------------------
 
-    def _on_odometry(self, msg: Odometry) -> None:
-        sample = from_odometry(msg)
+    def _on_odometry(self, raw: bytes) -> None:
+        sample = decode_odometry(raw)
         if sample is None:
-            self._report("odometry with a non-finite value or a bad quaternion ignored")
+            self._report("odometry malformed, with a non-finite value or a bad quaternion "
+                         "ignored")
             return
         self._odom = sample
         self._odom_rate.tick()
@@ -203,10 +199,10 @@ class UavControllerNode(Node):
                                      ros_to_monotonic_s(sample.stamp_s), sample.v_W_B,
                                      sample.omega_B)
 
-    def _on_reference(self, msg: MultiDOFJointTrajectory) -> None:
-        ref = from_point_reference(msg)
+    def _on_reference(self, raw: bytes) -> None:
+        ref = decode_point_reference(raw)
         if ref is None:
-            self._report("UAV reference with a missing or non-finite point ignored")
+            self._report("UAV reference malformed, with a missing or non-finite point ignored")
             return
         self._ref = ref
 

@@ -30,6 +30,7 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 from std_srvs.srv import SetBool, Trigger
@@ -37,7 +38,11 @@ from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
 from aerial_manip_ros.core.errors import ConfigError
-from aerial_manip_ros.core.mocap_filter import REASON_BACKWARDS, REASON_NON_FINITE
+from aerial_manip_ros.core.mocap_filter import (
+    REASON_BACKWARDS,
+    REASON_MALFORMED,
+    REASON_NON_FINITE,
+)
 from aerial_manip_ros.core.rotations import R_to_euler_zxy, quat_to_R
 from aerial_manip_ros.nodes.arm_controller_node import ArmControllerNode
 from aerial_manip_ros.nodes.common import (
@@ -179,37 +184,6 @@ def stream_state(probe: Node, p_W_B, quat_W_B, eta, rate_hz: float = 50.0) -> No
     probe.create_timer(1.0 / rate_hz, tick)
 
 
-# -- message conversions ---------------------------------------------------------------------
-
-
-def _messages_of(rng: np.random.Generator) -> list:
-    """One message of each builder that can reuse its output, from random values."""
-    v = [rng.normal(size=3) for _ in range(4)]
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    cov = [rng.normal(size=(6, 6)) for _ in range(2)]
-    t = float(rng.uniform(1e9, 2e9))
-    psi = rng.uniform(-3.0, 3.0, size=3)
-    return [
-        lambda out=None: odometry_msg(OdometrySample(t, v[0], q, v[1], v[2], *cov), out=out),
-        lambda out=None: point_reference_msg(PointReference(t, v[0], v[1], v[2], *psi), "ee",
-                                             out=out),
-        lambda out=None: joint_reference_msg(JointReference(t, JOINTS, v[0], v[1], v[2]),
-                                             out=out),
-        lambda out=None: joint_state_msg(t, JOINTS, v[0], v[1], v[2], out=out),
-    ]
-
-
-def test_a_reused_message_equals_one_built_anew():
-    """``out=``: every field of the old message is rewritten (a node reuses one message)."""
-    rng = np.random.default_rng(7)
-    first, second = _messages_of(rng), _messages_of(rng)
-    for build_first, build_second in zip(first, second, strict=True):
-        reused = build_second(out=build_first())
-        fresh = build_second()
-        assert reused == fresh, type(fresh).__name__
-
-
 # -- mocap -----------------------------------------------------------------------------------
 
 MOCAP_ENU = {"filter": {"transform": {"frame": "enu"}, "stale_after_s": 0.1}}
@@ -245,7 +219,8 @@ def test_mocap_odometry_follows_the_poses_with_the_velocity_of_their_stamps(ros,
                                    atol=0.05)
 
 
-def test_mocap_a_nan_quaternion_and_a_stamp_going_backwards_give_no_odometry(ros, spin):
+def test_mocap_a_nan_quaternion_a_cut_message_and_a_stamp_going_backwards_give_no_odometry(
+        ros, spin):
     ros(MOCAP_ENU, "mocap")
     with closing(MocapNode()) as node, closing(Node("probe")) as probe:
         pub = probe.create_publisher(PoseStamped, "mocap/pose", SENSOR_QOS)
@@ -259,6 +234,9 @@ def test_mocap_a_nan_quaternion_and_a_stamp_going_backwards_give_no_odometry(ros
         pub.publish(pose_msg(t0 + 2 * dt, p, [math.nan, 0.0, 0.0, 0.0]))
         pause(spin, nodes, 0.3)
         assert len(odoms) == 2
+        pub.publish(serialize_message(pose_msg(t0 + 2 * dt, p, LEVEL))[:40])  # cut off
+        pause(spin, nodes, 0.3)
+        assert len(odoms) == 2 and node._last_reason == REASON_MALFORMED
         pub.publish(pose_msg(t0 + 0.5 * dt, p, LEVEL))  # before the newest accepted stamp
         pause(spin, nodes, 0.3)
         assert len(odoms) == 2
