@@ -3,7 +3,8 @@
 :class:`Graph` starts each node (``python -m aerial_manip_ros.nodes.<node>``, the module behind
 each console script) with ``--ros-args --params-file`` for every parameter file, a namespace,
 and its output in ``<out>/logs/<node>.log``; :meth:`Graph.stop` sends SIGINT (Ctrl-C, the clean
-shutdown of every node), then SIGTERM, then SIGKILL to any process still running.
+shutdown of every node), then SIGTERM, then SIGKILL to any process still running — to the twin
+last.
 
 A parameter file with a ``twin`` section brings the twin up first; such a graph is local, so the
 MAVLink port and the bus pseudo-terminal are moved to a free loopback port and a path in the run
@@ -195,17 +196,24 @@ class Graph:
         return {name: p.poll() is None for name, p in self.processes.items()}
 
     def stop(self, timeout_s: float = 15.0) -> dict[str, int]:
-        """Ctrl-C every node (consumers first), wait, escalate; the exit statuses."""
-        for name in reversed(list(self.processes)):
-            process = self.processes[name]
+        """Ctrl-C every node (consumers first) and wait, escalating to SIGTERM, then SIGKILL;
+        the twin last, so that the drivers make the hardware safe (the arm's torque off) while
+        it is still there. The exit statuses."""
+        rest = [name for name in reversed(list(self.processes)) if name != "twin"]
+        for group in (rest, [name for name in self.processes if name == "twin"]):
+            self._stop(group, timeout_s)
+        return {name: p.wait() for name, p in self.processes.items()}
+
+    def _stop(self, names: list[str], timeout_s: float) -> None:
+        processes = [self.processes[name] for name in names]
+        for process in processes:
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
         deadline = time.monotonic() + timeout_s
         for sig in (signal.SIGTERM, signal.SIGKILL):
-            for process in self.processes.values():
+            for process in processes:
                 try:
                     process.wait(max(0.1, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     process.send_signal(sig)
             deadline = time.monotonic() + 5.0
-        return {name: p.wait() for name, p in self.processes.items()}
