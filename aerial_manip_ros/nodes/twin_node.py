@@ -134,7 +134,6 @@ class TwinNode(Node):
         self.dxl = DxlBusEmulator(cfg.dxl, self.twin, {
             s.servo_id: (s.joint, s.zero_offset_ticks, s.direction) for s in cfg.servos})
         self._stand_eta = np.array(cfg.plant.initial_eta_rad)
-        self._on_stand = True
         self.twin.add_loop(cfg.physics_hz, self._stand, name="arm_stand")
         self.twin.add_loop(cfg.mocap.rate_hz, self._capture, name="mocap")
         self.twin.add_loop(cfg.truth_rate_hz, self._capture_truth, name="truth")
@@ -164,16 +163,15 @@ class TwinNode(Node):
 
     # -- the arm's stand, MOCAP and truth (physics thread) -------------------------------------
 
-    def _stand(self, t_s: float, plant: TwinPlant) -> None:
-        if not self._on_stand:
-            return
+    def _stand(self, t_s: float, plant: TwinPlant) -> bool:
+        """The stand's joint PD; ended (True) once a servo's torque is on."""
         if self.dxl.any_torque_enabled():
-            self._on_stand = False
-            return
+            return True
         cfg = self.params.config
         state = self.twin.snapshot()
         plant.set_joint_torques(cfg.stand_kp * (self._stand_eta - state.eta_rad)
                                 - cfg.stand_kd * state.eta_dot_rad_s)
+        return False
 
     def _capture(self, t_s: float, plant: TwinPlant) -> None:
         cfg = self.params.config.mocap

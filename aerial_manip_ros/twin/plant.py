@@ -57,13 +57,16 @@ def _positive_finite(name: str, value: float) -> float:
     return float(value)
 
 
-def _finite_vector(name: str, value, size: int) -> np.ndarray:
+def _finite_vector(name: str, value, size: int) -> list[float]:
+    """The ``size`` elements of ``value``, as floats (Python's, for cheap checks and clipping on
+    the physics thread's hot path)."""
     array = np.asarray(value, dtype=float)
     if array.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},) (got shape {array.shape})")
-    if not np.all(np.isfinite(array)):
+    values = array.tolist()
+    if not all(map(math.isfinite, values)):
         raise ValueError(f"{name} must be finite (got {array!r})")
-    return array
+    return values
 
 
 class TwinPlant:
@@ -139,8 +142,13 @@ class TwinPlant:
         if missing:
             raise bad_model("joints without a motor: {missing}")
         self._joint_ids = np.array([joint_motors[j] for j in arm_joints])
-        self._ctrl_lo = model.actuator_ctrlrange[:, 0].copy()
-        self._ctrl_hi = model.actuator_ctrlrange[:, 1].copy()
+        lo, hi = model.actuator_ctrlrange.T.tolist()
+        # (actuator, lower, upper ctrlrange) of each input
+        self._wrench_ranges = [(a, lo[a], hi[a]) for a in self._wrench_ids.tolist()]
+        self._joint_ranges = [(a, lo[a], hi[a]) for a in self._joint_ids.tolist()]
+        # views into mjData, whose buffers live as long as it does
+        self._warning_counts = self.data.warning.number
+        self._qpos, self._qvel, self._ctrl = self.data.qpos, self.data.qvel, self.data.ctrl
 
         # Lowest point of the base's colliding geoms (the feet), in B; geom_rbound is exact for
         # spheres and conservative for other shapes.
@@ -194,19 +202,21 @@ class TwinPlant:
     def set_wrench(self, thrust_N: float, torque_B_Nm) -> None:
         """Command thrust (N, along +z_B) and torques (N m, about x_B, y_B, z_B) at the base's
         centre of mass; clipped to the actuators' ctrlrange."""
-        wrench = np.empty(4)
-        wrench[0] = thrust_N
-        wrench[1:] = _finite_vector("torque_B_Nm", torque_B_Nm, 3)
-        if not math.isfinite(wrench[0]):
+        torque = _finite_vector("torque_B_Nm", torque_B_Nm, 3)
+        thrust = float(thrust_N)
+        if not math.isfinite(thrust):
             raise ValueError(f"thrust_N must be finite (got {thrust_N!r})")
-        ids = self._wrench_ids
-        self.data.ctrl[ids] = np.clip(wrench, self._ctrl_lo[ids], self._ctrl_hi[ids])
+        self._set_ctrl(self._wrench_ranges, (thrust, *torque))
 
     def set_joint_torques(self, tau_Nm) -> None:
         """Command the joint torques (N m, one per joint); clipped to the actuators' ctrlrange."""
-        tau = _finite_vector("tau_Nm", tau_Nm, self.n_joints)
-        ids = self._joint_ids
-        self.data.ctrl[ids] = np.clip(tau, self._ctrl_lo[ids], self._ctrl_hi[ids])
+        self._set_ctrl(self._joint_ranges, _finite_vector("tau_Nm", tau_Nm, self.n_joints))
+
+    def _set_ctrl(self, ranges: list[tuple[int, float, float]], values) -> None:
+        """Each value to its actuator, clipped to the ``(actuator, lower, upper)`` range."""
+        ctrl = self._ctrl
+        for (actuator, lo, hi), value in zip(ranges, values, strict=True):
+            ctrl[actuator] = lo if value < lo else hi if value > hi else value
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of :attr:`timestep_s` with the current controls.
@@ -214,22 +224,28 @@ class TwinPlant:
         Raises RuntimeError if MuJoCo has raised any warning (e.g. an unstable simulation, which
         it would silently reset) or the state is not finite.
         """
-        if not (isinstance(n, numbers.Integral) and not isinstance(n, bool) and n >= 1):
+        integral = type(n) is int or (isinstance(n, numbers.Integral) and not isinstance(n, bool))
+        if not (integral and n >= 1):
             raise ValueError(f"n must be an int >= 1 (got {n!r})")
         mujoco.mj_step(self.model, self.data, nstep=int(n))
-        counts = self.data.warning.number
-        if counts.any():
+        counts = self._warning_counts
+        if np.count_nonzero(counts):
             warnings = [f"{mujoco.mjtWarning(i).name} x{c}" for i, c in enumerate(counts) if c]
             raise RuntimeError(
                 f"MuJoCo warning within the last {n} step(s), state possibly reset: {warnings}")
-        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
+        qpos, qvel = self._qpos, self._qvel
+        if (np.count_nonzero(np.isfinite(qpos)) != qpos.size
+                or np.count_nonzero(np.isfinite(qvel)) != qvel.size):
             raise RuntimeError(f"non-finite state at t = {self.data.time:.4f} s")
 
     def state(self) -> PlantState:
         """The current state; ``p_W_E`` is evaluated at the current qpos."""
-        model, data = self.model, self.data
-        # mj_step leaves the positions of frames one step behind qpos; bring them up to date.
-        mujoco.mj_kinematics(model, data)
+        return self._state_of(self.data)
+
+    def _state_of(self, data: mujoco.MjData) -> PlantState:
+        """The state held in ``data`` (of this plant's model), whose frames it brings up to date
+        (mj_step leaves them one step behind qpos)."""
+        mujoco.mj_kinematics(self.model, data)
         qb, vb = self._q_base, self._v_base
         return PlantState(
             t_s=float(data.time),
@@ -254,3 +270,38 @@ class TwinPlant:
     def ground_height_m(self) -> float:
         """Base z (m) at which the level base rests on its feet on the floor z = 0."""
         return self._ground_height_m
+
+
+class StateRecorder:
+    """The state of ``plant`` as recorded last, kept apart from the plant's mjData.
+
+    :meth:`record` copies the plant's time, qpos and qvel (a few µs; in the thread that steps the
+    plant); :meth:`state` builds the :class:`PlantState` of the latest record when first asked
+    for, on an mjData of its own, so that it never touches the plant's. Not thread-safe by itself:
+    the caller serializes the two (:class:`~.realtime.RealtimeTwin` does, under its lock).
+    """
+
+    def __init__(self, plant: TwinPlant) -> None:
+        self._plant = plant
+        self._data = mujoco.MjData(plant.model)
+        self._state: PlantState | None = None
+        self.record()
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time of the latest record, s."""
+        return float(self._data.time)
+
+    def record(self) -> None:
+        """Record the plant's state now."""
+        source, copy = self._plant.data, self._data
+        copy.time = source.time
+        copy.qpos[:] = source.qpos
+        copy.qvel[:] = source.qvel
+        self._state = None
+
+    def state(self) -> PlantState:
+        """The state of the latest record (built once per record)."""
+        if self._state is None:
+            self._state = self._plant._state_of(self._data)
+        return self._state

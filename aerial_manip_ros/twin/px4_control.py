@@ -69,95 +69,108 @@ class Px4PositionGains:
                                   description="MPC_LAND_SPEED: descent speed of AUTO.LAND")
 
 
-def _quat_from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+def _unit(q) -> list[float]:
+    """``q`` divided by its norm, as floats."""
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return [w / n, x / n, y / n, z / n]
+
+
+def _body_z(q: list[float]) -> tuple[float, float, float]:
+    """The body z axis in W of the unit quaternion ``q`` (w, x, y, z): the third column of its
+    rotation matrix."""
+    w, x, y, z = q
+    return 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+
+
+def _quat_from_two_vectors(src: tuple[float, float, float],
+                           dst: tuple[float, float, float]) -> list[float]:
     """Shortest rotation (w, x, y, z) taking unit vector ``src`` onto unit vector ``dst``."""
-    c = cross(src, dst)
-    d = float(src @ dst)
+    c = cross(src, dst).tolist()
+    d = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
     if d < -1.0 + 1e-9:  # opposite: any axis orthogonal to src
-        axis = cross(src, np.array([1.0, 0.0, 0.0]))
-        if np.linalg.norm(axis) < 1e-6:
-            axis = cross(src, np.array([0.0, 1.0, 0.0]))
-        axis /= np.linalg.norm(axis)
-        return np.array([0.0, *axis])
-    q = np.array([1.0 + d, *c])
-    return q / np.linalg.norm(q)
+        axis = cross(src, (1.0, 0.0, 0.0)).tolist()
+        if math.hypot(*axis) < 1e-6:
+            axis = cross(src, (0.0, 1.0, 0.0)).tolist()
+        return [0.0, *_unit([0.0, *axis])[1:]]
+    return _unit([1.0 + d, *c])
 
 
-def _conj(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
+def _conj(q: list[float]) -> list[float]:
+    return [q[0], -q[1], -q[2], -q[3]]
 
 
-def _canonical(q: np.ndarray) -> np.ndarray:
-    return -q if q[0] < 0.0 else q
+def _canonical(q: list[float]) -> list[float]:
+    return [-c for c in q] if q[0] < 0.0 else q
 
 
 class Px4AttitudeController:
-    """Attitude setpoint → rate setpoint → body torque, one call per control period."""
+    """Attitude setpoint → rate setpoint → body torque, one call per control period (3-vectors
+    and quaternions as Python floats inside: this runs on the twin's physics thread)."""
 
     def __init__(self, gains: Px4AttitudeGains) -> None:
         self.gains = gains
         yaw_w = gains.yaw_weight
-        p = np.array(gains.attitude_p, dtype=float)
+        p = [float(k) for k in gains.attitude_p]
         if yaw_w > 1e-4:  # PX4 compensates the yaw-weight rescaling of the error
             p[2] /= yaw_w
         self._p = p
-        self._rate_max = np.radians(gains.rate_max_deg_s)
-        self._kp = np.array(gains.rate_p)
-        self._ki = np.array(gains.rate_i)
-        self._kd = np.array(gains.rate_d)
-        self._int_lim = np.array(gains.rate_int_lim)
-        self._torque_per_unit = np.array(gains.torque_per_unit_Nm)
-        self._integral = np.zeros(3)
-        self._last_rate: np.ndarray | None = None
+        self._rate_max = [math.radians(r) for r in gains.rate_max_deg_s]
+        self._kp = [float(k) for k in gains.rate_p]
+        self._ki = [float(k) for k in gains.rate_i]
+        self._kd = [float(k) for k in gains.rate_d]
+        self._int_lim = [float(k) for k in gains.rate_int_lim]
+        self._torque_per_unit = [float(k) for k in gains.torque_per_unit_Nm]
+        self._integral = [0.0, 0.0, 0.0]
+        self._last_rate: list[float] | None = None
 
     def reset(self) -> None:
         """Clear the rate integrator and the derivative memory."""
-        self._integral = np.zeros(3)
+        self._integral = [0.0, 0.0, 0.0]
         self._last_rate = None
 
     def rate_setpoint(self, q_W_B: np.ndarray, q_sp_W_B: np.ndarray) -> np.ndarray:
         """Body rate setpoint (rad/s, B) for attitude ``q_W_B`` and setpoint ``q_sp_W_B``
         (unit quaternions, w first): PX4 AttitudeControl::update."""
-        q = q_W_B / np.linalg.norm(q_W_B)
-        qd = q_sp_W_B / np.linalg.norm(q_sp_W_B)
-        e_z = quat_to_R(q)[:, 2]
-        e_z_d = quat_to_R(qd)[:, 2]
-        qd_red = _quat_from_two_vectors(e_z, e_z_d)
+        q = _unit(q_W_B)
+        qd = _unit(q_sp_W_B)
+        qd_red = _quat_from_two_vectors(_body_z(q), _body_z(qd))
         if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
             qd_red = qd  # thrust axes opposite: full attitude control
         else:
-            qd_red = quat_multiply(qd_red, q)  # world-frame tilt applied to the current attitude
-        q_dyaw = _canonical(quat_multiply(_conj(qd_red), qd))
+            qd_red = quat_multiply(qd_red, q).tolist()  # world-frame tilt applied to the attitude
+        q_dyaw = _canonical(quat_multiply(_conj(qd_red), qd).tolist())
         w = min(max(q_dyaw[0], -1.0), 1.0)
         z = min(max(q_dyaw[3], -1.0), 1.0)
         yaw_w = self.gains.yaw_weight
-        qd = quat_multiply(qd_red, np.array([math.cos(yaw_w * math.acos(w)), 0.0, 0.0,
-                                             math.sin(yaw_w * math.asin(z))]))
-        qe = _canonical(quat_multiply(_conj(q), qd))
-        rate_sp = 2.0 * qe[1:] * self._p
-        return np.clip(rate_sp, -self._rate_max, self._rate_max)
+        qd = quat_multiply(qd_red, (math.cos(yaw_w * math.acos(w)), 0.0, 0.0,
+                                    math.sin(yaw_w * math.asin(z))))
+        qe = _canonical(quat_multiply(_conj(q), qd).tolist())
+        return np.array([min(max(2.0 * e * k, -m), m)
+                         for e, k, m in zip(qe[1:], self._p, self._rate_max, strict=True)])
 
     def torque(self, rate_sp: np.ndarray, omega_B: np.ndarray, dt_s: float, *,
                integrate: bool) -> np.ndarray:
         """Body torque (N·m, B) from the rate PID (PX4 RateControl::update), D on the measured
         angular acceleration; the integrator runs only when ``integrate`` (PX4 freezes it while
         landed) and not into a saturated output."""
-        error = rate_sp - omega_B
-        if self._last_rate is None or dt_s <= 0.0:
-            accel = np.zeros(3)
-        else:
-            accel = (omega_B - self._last_rate) / dt_s
-        self._last_rate = omega_B.copy()
-        raw = self._kp * error + self._integral - self._kd * accel
-        out = np.clip(raw, -1.0, 1.0)
-        if integrate and dt_s > 0.0:
-            for i in range(3):
-                if (raw[i] > 1.0 and error[i] > 0.0) or (raw[i] < -1.0 and error[i] < 0.0):
-                    continue  # anti-windup: do not integrate further into saturation
-                shaping = max(0.0, 1.0 - (error[i] / math.radians(400.0)) ** 2)
-                value = self._integral[i] + shaping * self._ki[i] * error[i] * dt_s
-                self._integral[i] = min(max(value, -self._int_lim[i]), self._int_lim[i])
-        return out * self._torque_per_unit
+        rate = np.asarray(rate_sp, dtype=float).tolist()
+        omega = np.asarray(omega_B, dtype=float).tolist()
+        last, self._last_rate = self._last_rate, omega
+        out = []
+        for i in range(3):
+            error = rate[i] - omega[i]
+            accel = 0.0 if last is None or dt_s <= 0.0 else (omega[i] - last[i]) / dt_s
+            raw = self._kp[i] * error + self._integral[i] - self._kd[i] * accel
+            out.append(min(max(raw, -1.0), 1.0) * self._torque_per_unit[i])
+            if not integrate or dt_s <= 0.0:
+                continue
+            if (raw > 1.0 and error > 0.0) or (raw < -1.0 and error < 0.0):
+                continue  # anti-windup: do not integrate further into saturation
+            shaping = max(0.0, 1.0 - (error / math.radians(400.0)) ** 2)
+            value = self._integral[i] + shaping * self._ki[i] * error * dt_s
+            self._integral[i] = min(max(value, -self._int_lim[i]), self._int_lim[i])
+        return np.array(out)
 
     def update(self, q_W_B: np.ndarray, omega_B: np.ndarray, q_sp_W_B: np.ndarray, dt_s: float,
                *, integrate: bool = True) -> tuple[np.ndarray, np.ndarray]:

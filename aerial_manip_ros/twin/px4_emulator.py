@@ -327,6 +327,7 @@ class Px4Emulator:
         self._failure: tuple[str, BaseException] | None = None
         # control-loop private
         self._seen_epoch = -1
+        self._converted: tuple[AttitudeSetpoint | None, np.ndarray] = (None, np.zeros(4))
         self._hold_p_W = np.zeros(3)
         self._hold_yaw_rad = 0.0
         self._last_t_s: float | None = None
@@ -477,10 +478,10 @@ class Px4Emulator:
         if not armed:
             self._attitude.reset()
             if mode == MODE_OFFBOARD and setpoint is not None:
-                q_sp = quat_ned_frd_to_enu_flu(np.array(setpoint.q_ned_frd))
+                q_sp = self._setpoint_attitude(setpoint)
         else:
             if mode == MODE_OFFBOARD and setpoint is not None:
-                q_sp = quat_ned_frd_to_enu_flu(np.array(setpoint.q_ned_frd))
+                q_sp = self._setpoint_attitude(setpoint)
                 thrust_N = self._thrust.force_N(setpoint.thrust)
             elif mode in (MODE_LOITER, MODE_LAND) and not (landed and (
                     mode == MODE_LAND or not taken_off)):
@@ -495,6 +496,13 @@ class Px4Emulator:
                                                     dt, integrate=not landed)
         plant.set_wrench(thrust_N, torque)
         self._update_battery(thrust_N, armed, dt, q_sp, rate_sp)
+
+    def _setpoint_attitude(self, setpoint: AttitudeSetpoint) -> np.ndarray:
+        """The attitude of ``setpoint`` as a quaternion of B (FLU) in W (ENU), converted once per
+        setpoint (the loop runs faster than setpoints come)."""
+        if setpoint is not self._converted[0]:
+            self._converted = (setpoint, quat_ned_frd_to_enu_flu(np.array(setpoint.q_ned_frd)))
+        return self._converted[1]
 
     def _supervise(self, sh: _Shared, t_s: float, now: float, landed: bool) -> None:
         """Land detector, auto-disarm and the offboard-loss failsafe (caller holds the lock)."""

@@ -5,7 +5,9 @@ test helpers register loops with :meth:`RealtimeTwin.add_loop`; each loop is cal
 physics thread, at its own rate, with ``(t_s, plant)`` before the physics step at simulated time
 ``t_s``, so that every read and write of the plant happens in that thread. Other threads see the
 plant through :meth:`RealtimeTwin.snapshot` and hand commands to their loop through their own
-lock-protected slot.
+lock-protected slot. A loop that returns True has ended: it is not called again. After each
+step the thread records the state (:class:`~.plant.StateRecorder`); :meth:`RealtimeTwin.snapshot`
+builds the :class:`PlantState` of that record at most once, when someone asks for it.
 
 Pacing (``realtime=True``): step ``n`` is due at wall time ``t0 + n/physics_hz`` (absolute
 deadlines, so sleep jitter does not accumulate). A late thread steps without sleeping until it
@@ -29,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .plant import PlantState, TwinPlant
+from .plant import PlantState, StateRecorder, TwinPlant
 
-LoopFn = Callable[[float, TwinPlant], None]
+LoopFn = Callable[[float, TwinPlant], bool | None]
 
 _log = logging.getLogger(__name__)
 
@@ -76,7 +78,7 @@ class RealtimeTwin:
         self._dt_s = 1.0 / physics_hz
         self._lock = threading.Lock()
         self._loops: tuple[_Loop, ...] = ()
-        self._state = plant.state()
+        self._recorder = StateRecorder(plant)  # under the lock
         self._overruns = 0
         self._steps = 0
         self._stop = threading.Event()
@@ -87,8 +89,8 @@ class RealtimeTwin:
 
     def add_loop(self, rate_hz: float, fn: LoopFn, *, name: str | None = None) -> None:
         """Call ``fn(t_s, plant)`` in the physics thread every ``1/rate_hz`` s of simulated time,
-        before the step at ``t_s``; the first call is at the current simulated time (at
-        :meth:`start` for loops added before it).
+        before the step at ``t_s``, until it returns True; the first call is at the current
+        simulated time (at :meth:`start` for loops added before it).
 
         ``rate_hz`` may not exceed ``physics_hz``. Loops run in the order they were added;
         :meth:`snapshot` called inside a loop returns the state at ``t_s``. May be called while
@@ -99,7 +101,7 @@ class RealtimeTwin:
             raise ValueError(f"rate_hz ({rate_hz}) exceeds physics_hz ({self.physics_hz})")
         label = name or getattr(fn, "__qualname__", repr(fn))
         with self._lock:
-            loop = _Loop(label, fn, 1.0 / rate_hz, self._state.t_s)
+            loop = _Loop(label, fn, 1.0 / rate_hz, self._recorder.t_s)
             self._loops = (*self._loops, loop)
 
     # -- life cycle --------------------------------------------------------------------------
@@ -108,11 +110,10 @@ class RealtimeTwin:
         """Start the physics thread (once)."""
         if self._thread is not None:
             raise RuntimeError("RealtimeTwin.start(): already started")
-        state = self.plant.state()  # the plant may have been placed since construction
         with self._lock:
-            self._state = state
+            self._recorder.record()  # the plant may have been placed since construction
             for loop in self._loops:
-                loop.next_t_s = state.t_s
+                loop.next_t_s = self._recorder.t_s
         self._thread = threading.Thread(target=self._run, name="twin-physics", daemon=True)
         self._thread.start()
 
@@ -150,12 +151,13 @@ class RealtimeTwin:
     def snapshot(self) -> PlantState:
         """The latest plant state (after the latest step); thread-safe, its arrays are copies."""
         with self._lock:
-            return self._state
+            return self._recorder.state()
 
     @property
     def time_s(self) -> float:
         """Simulated time of :meth:`snapshot`, s."""
-        return self.snapshot().t_s
+        with self._lock:
+            return self._recorder.t_s
 
     @property
     def overruns(self) -> int:
@@ -180,7 +182,7 @@ class RealtimeTwin:
         plant, dt = self.plant, self._dt_s
         half_step = 0.5 * dt
         where = "step"
-        t_s = self._state.t_s
+        t_s = self._recorder.t_s
         t0_wall = time.perf_counter()
         n = 0
         try:
@@ -189,15 +191,14 @@ class RealtimeTwin:
                 for loop in self._loops:
                     if t_s >= loop.next_t_s - half_step:
                         where = f"loop {loop.name!r}"
-                        loop.fn(t_s, plant)
+                        ended = loop.fn(t_s, plant)
                         loop.calls += 1
-                        loop.next_t_s += loop.period_s
+                        loop.next_t_s = math.inf if ended is True else loop.next_t_s + loop.period_s
                 where = "step"
                 plant.step()
-                state = plant.state()
                 n += 1
                 with self._lock:
-                    self._state = state
+                    self._recorder.record()
                     self._steps = n
                 if not self.realtime:
                     continue
@@ -208,7 +209,7 @@ class RealtimeTwin:
                     with self._lock:
                         self._overruns += 1
                     _log.warning("twin physics %.1f ms behind the wall clock at t = %.3f s: "
-                                 "resynchronizing", 1e3 * lag_s, state.t_s)
+                                 "resynchronizing", 1e3 * lag_s, plant.data.time)
                     t0_wall = time.perf_counter() - n * dt
         except BaseException as exc:  # re-raised by stop()/check()
             with self._lock:

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from aerial_manip_ros.twin.plant import DEFAULT_MODEL_PATH, PlantState, TwinPlant
+from aerial_manip_ros.twin.plant import DEFAULT_MODEL_PATH, PlantState, StateRecorder, TwinPlant
 
 G = 9.81
 ETA_FOLDED = np.array([0.0, 0.5, 1.0])
@@ -294,6 +294,31 @@ def test_state_is_a_copy(plant):
     s.p_W_B[:] = 99.0
     plant.step()
     assert plant.state().p_W_B[2] < 1.0
+
+
+def assert_states_equal(a: PlantState, b: PlantState) -> None:
+    assert a.t_s == b.t_s
+    for name in ("p_W_B", "quat_W_B_wxyz", "v_W_B", "omega_B", "eta_rad", "eta_dot_rad_s",
+                 "p_W_E"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+@pytest.mark.twin
+def test_the_recorder_gives_the_state_of_its_latest_record_once_built(plant):
+    plant.reset("hover")
+    plant.set_wrench(0.0, [0.0, 0.5, 0.0])  # falls and tilts: every part of the state moves
+    plant.set_joint_torques([0.3, -0.3, 0.3])
+    recorder = StateRecorder(plant)
+    plant.step(20)
+    recorder.record()
+    recorded = plant.state()
+    plant.step(20)  # the plant moves on; the record does not
+    state = recorder.state()
+    assert_states_equal(state, recorded)
+    assert state.t_s == pytest.approx(20 * plant.timestep_s) and recorder.t_s == state.t_s
+    assert recorder.state() is state  # built once per record
+    recorder.record()
+    assert_states_equal(recorder.state(), plant.state())
 
 
 @pytest.mark.twin

@@ -61,6 +61,32 @@ def test_loops_run_at_their_rates_before_the_step():
     assert twin.steps == round(t_end * 1000.0)
 
 
+def test_a_loop_that_returns_true_has_ended_and_the_snapshot_is_the_plant_state():
+    plant = grounded_plant()
+    twin = RealtimeTwin(plant, realtime=False)
+    ended_at, differences = [], []
+
+    def ends_at_its_third_call(t_s, plant):
+        ended_at.append(t_s)
+        return len(ended_at) == 3
+
+    def compare(t_s, plant):
+        snap, truth = twin.snapshot(), plant.state()
+        differences.append(max(float(np.max(np.abs(getattr(snap, f) - getattr(truth, f))))
+                               for f in ("p_W_B", "quat_W_B_wxyz", "v_W_B", "omega_B",
+                                         "eta_rad", "eta_dot_rad_s", "p_W_E")))
+
+    twin.add_loop(100.0, ends_at_its_third_call, name="ends")
+    twin.add_loop(50.0, compare, name="compare")
+    plant.set_joint_torques([0.5, -0.5, 0.5])  # the arm swings: the state changes every step
+    with twin:
+        run_until(twin, 0.5)
+    assert ended_at == pytest.approx([0.0, 0.01, 0.02])
+    calls = twin.loop_calls()
+    assert calls["ends"] == 3 and calls["compare"] >= 25
+    assert max(differences) == 0.0  # in a loop: the state at t_s, built from the record
+
+
 def test_simulated_time_tracks_wall_time_in_realtime_mode():
     # a generous max_lag_s: scheduler hiccups of a shared machine are caught up, not dropped
     twin = RealtimeTwin(grounded_plant(), realtime=True, max_lag_s=0.5)
