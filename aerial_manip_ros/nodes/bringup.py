@@ -136,6 +136,10 @@ class Monitor(Node):
 
 def _event(name: str, values: dict[str, Any]) -> str | None:
     """What a status says went wrong, in words (None: nothing the verdict counts)."""
+    if name.endswith("twin: physics") and values["level"] >= ERROR:
+        return f"twin: {values['message']}"
+    if name.endswith("twin: physics") and values.get("overruns", "0") != "0":
+        return "the twin's physics fell behind real time (resynchronized)"
     if name.endswith("twin: px4") and values.get("failsafe", "none") != "none":
         return f"PX4 failsafe ({values['failsafe']}, mode {values['message']})"
     if name.endswith("arm_controller: bus") and values["level"] >= ERROR:

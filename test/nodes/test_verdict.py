@@ -116,3 +116,25 @@ def test_a_graph_never_ready_names_the_conditions_that_failed():
     assert "PX4 alive (no heartbeat)" in message and "odometry fresh (0.400 s old" in message
     assert "reference" not in message
     assert monitor.calls == 0
+
+
+@pytest.mark.parametrize(("name", "values", "event"), [
+    ("twin: physics", {"level": 0, "message": "running", "overruns": "0"}, None),
+    ("twin: physics", {"level": 1, "message": "running", "overruns": "3"},
+     "the twin's physics fell behind real time (resynchronized)"),
+    ("twin: physics", {"level": 2, "message": "twin physics thread stopped", "overruns": "0"},
+     "twin: twin physics thread stopped"),
+    ("twin: px4", {"level": 0, "message": "OFFBOARD", "failsafe": "none"}, None),
+    ("rig1/twin: px4", {"level": 0, "message": "AUTO.LAND", "failsafe": "land"},
+     "PX4 failsafe (land, mode AUTO.LAND)"),
+    ("arm_controller: bus", {"level": 0, "message": "cycling"}, None),
+    ("arm_controller: bus", {"level": 2, "message": "bus stopped: servo 3 (joint3): η = 2.921 "
+                                                    "rad outside the safety limits"},
+     "arm bus: bus stopped: servo 3 (joint3): η = 2.921 rad outside the safety limits"),
+    ("uav_controller: controller", {"level": 2, "message": "failsafe: odometry 0.35 s old in "
+                                                           "flight: landing"},
+     "UAV controller failsafe: odometry 0.35 s old in flight: landing"),
+    ("uav_controller: controller", {"level": 0, "message": "flying"}, None),
+])
+def test_what_the_monitor_counts_against_a_flight(name, values, event):
+    assert bringup._event(name, values) == event
