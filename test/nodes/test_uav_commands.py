@@ -8,7 +8,6 @@ link (no arm command after the kill) and leave the state killed.
 from __future__ import annotations
 
 import contextlib
-import socket
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -22,6 +21,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from aerial_manip_ros.core.rotations import R_to_euler_zxy, quat_to_R
 from aerial_manip_ros.nodes.common import COMMAND_QOS, SENSOR_QOS
+from aerial_manip_ros.nodes.graph import free_udp_port
 from aerial_manip_ros.nodes.msgs import (
     OdometrySample,
     PointReference,
@@ -41,12 +41,6 @@ ETA0 = np.array([0.0, 0.5, 1.0])
 Z3 = np.zeros(3)
 Z66 = np.zeros((6, 6))
 ARMED_TEXT = "Armed by external command"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
