@@ -61,6 +61,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_lockstep.py
 	$(PY) bench/bench_px4_link.py
 	$(PY) bench/bench_xm430_cycle.py
+	$(PY) bench/bench_cdr.py
 	$(PY) bench/bench_graph.py
 
 colcon-check: $(STAMP)

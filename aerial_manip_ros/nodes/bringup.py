@@ -138,8 +138,6 @@ def _event(name: str, values: dict[str, Any]) -> str | None:
     """What a status says went wrong, in words (None: nothing the verdict counts)."""
     if name.endswith("twin: physics") and values["level"] >= ERROR:
         return f"twin: {values['message']}"
-    if name.endswith("twin: physics") and values.get("overruns", "0") != "0":
-        return "the twin's physics fell behind real time (resynchronized)"
     if name.endswith("twin: px4") and values.get("failsafe", "none") != "none":
         return f"PX4 failsafe ({values['failsafe']}, mode {values['message']})"
     if name.endswith("arm_controller: bus") and values["level"] >= ERROR:
@@ -154,6 +152,9 @@ COUNTERS = {"odometry": ("mocap: odometry", "accepted"),
             "joint_states": ("arm_controller: bus", "cycles"),
             "px4_setpoints": ("twin: px4", "setpoints_received")}
 """Rates of the flight from the nodes' own counters in their diagnostics: (status, key)."""
+
+OVERRUNS = ("twin: physics", "overruns")
+"""The twin's count of falls behind real time: one in the flight fails it."""
 
 READY_TIMEOUT_S = 15.0
 """How long ``arm`` may wait for fresh odometry, a valid reference and PX4."""
@@ -227,12 +228,16 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, max_odometry_age_s: f
         on_start()
     t0 = time.monotonic()
     start = {k: _counter(monitor, *v) for k, v in COUNTERS.items()}
+    overruns = _counter(monitor, *OVERRUNS)
     while (elapsed := time.monotonic() - t0) < duration_s:
         graph.check()
         time.sleep(min(1.0, duration_s - elapsed))
         progress(f"\rflying {min(elapsed + 1.0, duration_s):5.1f} / {duration_s:.1f} s", end="")
     progress("")
     end = {k: _counter(monitor, *v) for k, v in COUNTERS.items()}
+    if overruns is not None and (now := _counter(monitor, *OVERRUNS))[1] > overruns[1]:
+        monitor.events.append(f"the twin's physics fell behind real time {now[1] - overruns[1]}"
+                              " times in the flight")
     controller = monitor.diagnostic("uav_controller: px4_link") or {}
     answer = monitor.call("land")
     progress(f"land: {answer.message}")

@@ -4,8 +4,8 @@ A flight passes when every gate holds: each stream at ≥ ``min_rate_fraction`` 
 rate over the flight (the nodes' own counters, and the recorded bag), the end-effector RMSE
 after the take-off within ``max_ee_rmse_m``, the UAV never inside an obstacle's safety distance
 r, no node that exited before the end or uncleanly at it, no stopped bus, no failsafe of PX4 or
-of the UAV controller, a twin that kept real time. Nothing here is a tolerance to tune a run
-into passing: a collapsed flight must never look like a success.
+of the UAV controller, a twin that kept real time in the flight. Nothing here is a tolerance to
+tune a run into passing: a collapsed flight must never look like a success.
 """
 
 from __future__ import annotations

@@ -120,8 +120,7 @@ def test_a_graph_never_ready_names_the_conditions_that_failed():
 
 @pytest.mark.parametrize(("name", "values", "event"), [
     ("twin: physics", {"level": 0, "message": "running", "overruns": "0"}, None),
-    ("twin: physics", {"level": 1, "message": "running", "overruns": "3"},
-     "the twin's physics fell behind real time (resynchronized)"),
+    ("twin: physics", {"level": 1, "message": "running", "overruns": "3"}, None),  # (flight)
     ("twin: physics", {"level": 2, "message": "twin physics thread stopped", "overruns": "0"},
      "twin: twin physics thread stopped"),
     ("twin: px4", {"level": 0, "message": "OFFBOARD", "failsafe": "none"}, None),
