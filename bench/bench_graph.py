@@ -137,13 +137,15 @@ def main() -> int:
         spies: dict[str, subprocess.Popen] = {}
         spinner = None
         try:
+            # the bare pair first: a DDS participant that joins stalls every publisher of the
+            # graph for up to a few hundred ms (measured), which must not fall in the flight
+            for role in ("publisher", "subscriber"):
+                bare[role] = subprocess.Popen([sys.executable, "-c", BARE.format(
+                    load=RIG_LOAD), role], env=dict(os.environ))
             graph.start()
             monitor = Monitor()
             spinner = SpinThread(monitor, name="monitor")
             start_recorder(graph, monitor)
-            for role in ("publisher", "subscriber"):
-                bare[role] = subprocess.Popen([sys.executable, "-c", BARE.format(
-                    load=RIG_LOAD), role], env=dict(os.environ))
             procs = {**{n: p.pid for n, p in graph.processes.items()},
                      **{f"bare {r}": p.pid for r, p in bare.items()},
                      "bench (monitor)": os.getpid()}
