@@ -4,11 +4,14 @@
 
 Without ``--fly`` it starts the nodes and waits for Ctrl-C (the rig: an operator arms and
 starts through the services). With ``--fly`` it flies the mission itself: starts the recorder
-(``--out``/bag), waits for odometry, joint states and the references, calls ``arm`` and
-``start_mission``, lets the mission run, calls ``land``, stops the graph and ends with the
-report of the bag (:mod:`aerial_manip_ros.bags.report`): ``metrics.json``, ``report.md`` and
-the figures in ``--out``, with the rates and setpoint sample ages from the nodes'
-diagnostics.
+(``--out``/bag), waits for the joint states and the references, then (at most
+:data:`READY_TIMEOUT_S`) until the UAV controller reports fresh odometry, a fresh reference and
+PX4 alive, calls ``arm`` (again while it is refused for freshness) and ``start_mission``, lets
+the mission run, calls ``land``, stops the graph and ends with the report of the bag
+(:mod:`aerial_manip_ros.bags.report`): ``metrics.json``, ``report.md`` and the figures in
+``--out``, with the rates and setpoint sample ages from the nodes' diagnostics — and one
+verdict line, PASS or FAIL with the numbers (:mod:`.verdict`). Exit status: 0 on PASS, 1 on
+FAIL, 2 for an invalid parameter file, 130 when interrupted.
 """
 
 from __future__ import annotations
