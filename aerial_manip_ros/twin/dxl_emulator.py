@@ -40,10 +40,13 @@ page; framing in :mod:`.dxl_protocol`, the control table and its write rules in
   emulator's thread.
 
 Threads: the emulator's thread owns the pty and the servos' logic; the physics loop runs in the
-twin's thread and touches the plant there only. They exchange joint measurements and applied
-currents under one lock. Test hooks (thread-safe): :meth:`DxlBusEmulator.drop_replies`,
-:meth:`~DxlBusEmulator.corrupt_replies`, :meth:`~DxlBusEmulator.raise_hardware_error`,
-:meth:`~DxlBusEmulator.set_present`; :meth:`~DxlBusEmulator.status` is a snapshot for tests.
+twin's thread and touches the plant there only, applying the torques of the applied currents
+(taken under one lock, and computed again only when a setting of a servo changes: the TRUE curve
+does not depend on the joint's state). The emulator's thread reads the joints from the twin's
+snapshot when a read asks for the present values. Test hooks (thread-safe):
+:meth:`DxlBusEmulator.drop_replies`, :meth:`~DxlBusEmulator.corrupt_replies`,
+:meth:`~DxlBusEmulator.raise_hardware_error`, :meth:`~DxlBusEmulator.set_present`;
+:meth:`~DxlBusEmulator.status` is a snapshot for tests.
 
 Deviations, chosen for this project:
 
@@ -103,7 +106,7 @@ _log = logging.getLogger(__name__)
 
 VELOCITY_LSB_RAD_S = VELOCITY_LSB_RPM * 2.0 * math.pi / 60.0
 _TICKS_PER_RAD = TICKS_PER_REV / (2.0 * math.pi)
-_SERVE_POLL_S = 0.002
+_IDLE_POLL_S = 0.05  # how soon the emulator's thread sees stop() when the bus is quiet
 _BAUD_CODES = {getattr(termios, f"B{bps}"): bps for bps in (
     9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000, 1152000,
     1500000, 2000000, 2500000, 3000000, 3500000, 4000000) if hasattr(termios, f"B{bps}")}
@@ -164,11 +167,11 @@ class DxlBusEmulatorConfig:
         require(self.operating_mode in OPERATING_MODES, "operating_mode", self.operating_mode,
                 f"must be one of {sorted(OPERATING_MODES)}")
 
-    def true_torque_Nm(self, current_A):
-        """The servo's TRUE output torque (N·m) at ``current_A`` (A, scalar or array)."""
-        magnitude = np.clip(self.torque_constant_Nm_A * np.abs(current_A) - self.torque_offset_Nm,
-                            0.0, self.stall_torque_Nm)
-        return np.sign(current_A) * magnitude
+    def true_torque_Nm(self, current_A: float) -> float:
+        """The servo's TRUE output torque (N·m) at ``current_A`` (A)."""
+        magnitude = min(max(self.torque_constant_Nm_A * abs(current_A) - self.torque_offset_Nm,
+                            0.0), self.stall_torque_Nm)
+        return math.copysign(magnitude, current_A)
 
 
 class JointMap(NamedTuple):
@@ -226,6 +229,14 @@ class DxlBusEmulatorStatus:
     replies_corrupted: int
     host_baud_bps: int | None
     """Speed of the pty as the host last set it (None before the first packet)."""
+
+
+class _Motors(NamedTuple):
+    """The servos' motors: joint torques (N·m, one per plant joint) and whether any servo has
+    its torque on."""
+
+    tau_Nm: np.ndarray
+    torque_enabled: bool
 
 
 class DxlEmulatorError(RuntimeError):
@@ -302,7 +313,7 @@ class DxlBusEmulator:
         now = time.perf_counter()
         self._t0 = now
         self._servos = {key: _Servo(key, where, config, now) for key, where in self._maps.items()}
-        self._eta = np.zeros(self._n_joints)
+        self._eta = np.zeros(self._n_joints)  # the joint model's (without a twin)
         self._eta_dot = np.zeros(self._n_joints)
         self._measured = twin is None  # a twin's joints are known after its first loop call
         self._model_t = now
@@ -319,6 +330,8 @@ class DxlBusEmulator:
         self._slave: int | None = None
         self._port_path: str | None = None
         self._bus_free_s = 0.0
+        self._motors_key: tuple | None = None
+        self._motors_cache: _Motors | None = None
         if twin is not None:
             twin.add_loop(config.physics_loop_hz, self._physics, name="dxl_emulator")
 
@@ -460,7 +473,7 @@ class DxlBusEmulator:
     def any_torque_enabled(self) -> bool:
         """Some servo has its torque on (cheap: for a loop that runs at the physics rate)."""
         with self._lock:
-            return any(s.table["torque_enable"] == 1 for s in self._servos.values())
+            return self._motors().torque_enabled
 
     def status(self) -> DxlBusEmulatorStatus:
         """A snapshot of the bus."""
@@ -484,22 +497,39 @@ class DxlBusEmulator:
 
     # -- physics (twin thread, or the emulator's thread without a twin) -------------------------
 
+    def _motors(self) -> _Motors:
+        """What the servos' motors do now (caller holds the lock); recomputed only after a
+        setting in a control table (:attr:`ControlTable.version`) or the emulator's activity has
+        changed."""
+        key = (self._active, *(s.table.version for s in self._servos.values()))
+        if key != self._motors_key:
+            tau = np.zeros(self._n_joints)
+            if self._active:
+                for s in self._servos.values():
+                    tau[s.joint] = s.sign * self.config.true_torque_Nm(s.applied_current_A)
+            tau.flags.writeable = False
+            self._motors_cache = _Motors(
+                tau, any(s.table["torque_enable"] == 1 for s in self._servos.values()))
+            self._motors_key = key
+        return self._motors_cache
+
     def _joint_torques_Nm(self) -> np.ndarray:
-        """Joint torques from the applied currents (caller holds the lock)."""
-        tau = np.zeros(self._n_joints)
-        if self._active:
-            for s in self._servos.values():
-                tau[s.joint] = s.sign * float(self.config.true_torque_Nm(s.applied_current_A))
-        return tau
+        """Joint torques (N·m) from the applied currents, read-only (caller holds the lock)."""
+        return self._motors().tau_Nm
 
     def _physics(self, t_s: float, plant: TwinPlant) -> None:
-        state = self._twin.snapshot()
         with self._lock:
-            self._eta = state.eta_rad
-            self._eta_dot = state.eta_dot_rad_s
             self._measured = True
             tau = self._joint_torques_Nm()
         plant.set_joint_torques(tau)
+
+    def _joints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The joint angles (rad) and rates (rad/s) now: the twin's latest state, else the joint
+        model's (caller holds the lock)."""
+        if self._twin is None:
+            return self._eta, self._eta_dot
+        state = self._twin.snapshot()
+        return state.eta_rad, state.eta_dot_rad_s
 
     def _step_model(self, now: float) -> None:
         """Advance the joint model without a twin to ``now`` (caller holds the lock)."""
@@ -517,24 +547,32 @@ class DxlBusEmulator:
 
     def _serve(self) -> None:
         parser = dxl.PacketParser(self.config.byte_timeout_s)
+        wait_s = 0.0
         while not self._stop.is_set():
-            readable, _, _ = select.select([self._master], [], [], _SERVE_POLL_S)
+            readable, _, _ = select.select([self._master], [], [], wait_s)
             data = os.read(self._master, 4096) if readable else b""
             now = time.perf_counter()
             with self._lock:
-                self._tick(now)
+                wait_s = self._tick(now)
             for packet in parser.feed(data, now):
                 self._transact(packet, now)
+                wait_s = 0.0  # the packet may have armed a Bus Watchdog
 
-    def _tick(self, now: float) -> None:
-        """Joint model and Bus Watchdog (caller holds the lock)."""
+    def _tick(self, now: float) -> float:
+        """Joint model and Bus Watchdog (caller holds the lock); the time (s) until the next
+        Bus Watchdog may expire, at most the idle poll."""
         if self._twin is None:
             self._step_model(now)
+        wait_s = _IDLE_POLL_S
         for s in self._servos.values():
             period = s.table["bus_watchdog"] * BUS_WATCHDOG_LSB_S
-            if s.table["torque_enable"] == 1 and period > 0 and now - s.heard_s > period:
-                s.table["bus_watchdog"] = -1
-                s.table["goal_current"] = 0
+            if s.table["torque_enable"] == 1 and period > 0:
+                if now - s.heard_s > period:
+                    s.table["bus_watchdog"] = -1
+                    s.table["goal_current"] = 0
+                else:
+                    wait_s = min(wait_s, s.heard_s + period - now)
+        return wait_s
 
     def _host_baud_bps(self) -> int:
         """The bus speed: what the host set on the pty (termios), else the fallback."""
@@ -672,7 +710,8 @@ class DxlBusEmulator:
     def _refresh(self, servo: _Servo, now: float) -> None:
         """Present values from the joint measurements."""
         t = servo.table
-        eta, eta_dot = float(self._eta[servo.joint]), float(self._eta_dot[servo.joint])
+        eta_rad, eta_dot_rad_s = self._joints()
+        eta, eta_dot = float(eta_rad[servo.joint]), float(eta_dot_rad_s[servo.joint])
         ticks = servo.zero_offset_ticks + servo.sign * eta * _TICKS_PER_RAD
         if servo.fold_pending and self._measured:
             servo.turns_ticks = -TICKS_PER_REV * math.floor(ticks / TICKS_PER_REV)

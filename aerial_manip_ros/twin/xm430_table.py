@@ -166,6 +166,9 @@ class ControlTable:
             raise ValueError(f"unknown control table items: {sorted(unknown)}")
         self._defaults = {item.name: item.default for item in items} | dict(overrides or {})
         self._mem = bytearray(TABLE_BYTES)
+        self.version = 0
+        """Stores of writable items so far (the settings; not the read-only items the servo
+        reports, such as its present values): unchanged while no setting is stored."""
         for name, value in self._defaults.items():
             self[name] = value
         self.reset_ram()
@@ -178,6 +181,8 @@ class ControlTable:
         """Store ``value`` without any check (the servo's own updates)."""
         item = self.items[name]
         self._mem[item.address:item.address + item.size] = item.encode(int(value))
+        if item.writable:
+            self.version += 1
 
     def reset_ram(self) -> None:
         """RAM items back to their power-on values: their defaults, and Goal PWM(100) and Goal

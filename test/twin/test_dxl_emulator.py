@@ -129,14 +129,24 @@ def test_config_is_validated_and_the_joint_map_too():
 
 def test_true_torque_curve_is_odd_saturates_and_differs_from_the_host_fit():
     cfg = DxlBusEmulatorConfig()
-    current = np.linspace(-3.2, 3.2, 641)
-    tau = cfg.true_torque_Nm(current)
-    np.testing.assert_allclose(tau, -cfg.true_torque_Nm(-current))
+    current = np.linspace(-3.2, 3.2, 641).tolist()
+    tau = np.array([cfg.true_torque_Nm(i) for i in current])
+    np.testing.assert_array_equal(tau, [-cfg.true_torque_Nm(-i) for i in current])
     assert cfg.true_torque_Nm(0.1) == 0.0  # below the friction threshold
     assert cfg.true_torque_Nm(1.0) == pytest.approx(1.60)
     assert np.max(np.abs(tau)) == pytest.approx(4.1)
     host_fit = 1.769 * 1.0 - 0.221
     assert 0.0 < abs(cfg.true_torque_Nm(1.0) - host_fit) < 0.1
+
+
+def test_reading_present_values_leaves_the_settings_version_and_a_write_changes_it(host, emu):
+    table = emu._servos[1].table
+    version = table.version
+    for _ in range(3):
+        host.ok_read(1, PRESENT_POSITION, 4)  # the emulator stores the present values
+    assert table.version == version  # the motors' torques are not recomputed for reads
+    host.ok_write(1, GOAL_CURRENT, 2, 100)
+    assert table.version > version
 
 
 def test_ping_and_broadcast_ping(host, emu):
@@ -477,3 +487,47 @@ def test_constant_current_swings_the_twin_joint_and_the_readings_follow(twin_bus
         time.sleep(0.02)
     twin.check()
     emu.check()
+
+
+def test_the_bus_watchdog_expires_on_time_without_polling(host, emu):
+    current_mode_torque_on(host, 1, 100)
+    host.ok_write(1, BUS_WATCHDOG, 1, 3)  # 60 ms from this, the last instruction for servo 1
+    last_s = time.perf_counter()
+    while emu.status().servos[1].bus_watchdog != -1:
+        assert time.perf_counter() - last_s < 1.0, "the Bus Watchdog never expired"
+        time.sleep(0.0005)
+    expired_s = time.perf_counter() - last_s
+    assert 0.060 <= expired_s < 0.060 + 0.015  # the thread waits for the deadline, not a poll
+    assert emu.status().servos[1].applied_current_A == 0.0
+
+
+def test_twin_joint_torques_follow_every_change_of_the_servos(twin_bus):
+    twin, emu, host = twin_bus
+    cfg = emu.config
+    joint_ids = twin.plant._joint_ids
+    applied = []
+    twin.add_loop(100.0, lambda t_s, plant: applied.append(plant.data.ctrl[joint_ids].copy()),
+                  name="record")
+
+    def torques_after_a_while() -> np.ndarray:
+        n = len(applied)
+        deadline = time.monotonic() + 2.0
+        while len(applied) < n + 3:  # loops run in order: "record" sees the dxl loop's torques
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+        return applied[-1]
+
+    np.testing.assert_array_equal(torques_after_a_while(), np.zeros(3))
+    current_mode_torque_on(host, 3, 500)
+    tau_3 = float(cfg.true_torque_Nm(500 * 2.69e-3))  # servo 3: joint 2, direction +1
+    np.testing.assert_allclose(torques_after_a_while(), [0.0, 0.0, tau_3])
+    host.ok_write(3, GOAL_CURRENT, 2, -300 & 0xFFFF)
+    np.testing.assert_allclose(torques_after_a_while(),
+                               [0.0, 0.0, float(cfg.true_torque_Nm(-300 * 2.69e-3))])
+    current_mode_torque_on(host, 2, 200)  # servo 2: joint 1, direction -1
+    np.testing.assert_allclose(torques_after_a_while()[1],
+                               -float(cfg.true_torque_Nm(200 * 2.69e-3)))
+    emu.raise_hardware_error(3, OVERLOAD)  # a test hook, not a packet: in Shutdown, torque off
+    assert torques_after_a_while()[2] == 0.0
+    emu.stop()  # an inactive bus applies no torque
+    np.testing.assert_array_equal(torques_after_a_while(), np.zeros(3))
