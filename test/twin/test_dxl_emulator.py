@@ -491,13 +491,15 @@ def test_constant_current_swings_the_twin_joint_and_the_readings_follow(twin_bus
 
 def test_the_bus_watchdog_expires_on_time_without_polling(host, emu):
     current_mode_torque_on(host, 1, 100)
+    sent_s = time.perf_counter()
     host.ok_write(1, BUS_WATCHDOG, 1, 3)  # 60 ms from this, the last instruction for servo 1
-    last_s = time.perf_counter()
+    answered_s = time.perf_counter()  # the emulator took the instruction in between
     while emu.status().servos[1].bus_watchdog != -1:
-        assert time.perf_counter() - last_s < 1.0, "the Bus Watchdog never expired"
+        assert time.perf_counter() - sent_s < 1.0, "the Bus Watchdog never expired"
         time.sleep(0.0005)
-    expired_s = time.perf_counter() - last_s
-    assert 0.060 <= expired_s < 0.060 + 0.015  # the thread waits for the deadline, not a poll
+    expired_s = time.perf_counter()
+    assert expired_s - sent_s >= 0.060, "expired early"
+    assert expired_s - answered_s < 0.060 + 0.015  # the thread waits for the deadline, no poll
     assert emu.status().servos[1].applied_current_A == 0.0
 
 
