@@ -163,12 +163,14 @@ READY_TIMEOUT_S = 15.0
 """How long ``arm`` may wait for fresh odometry, a valid reference and PX4."""
 
 _RETRYABLE = ("odometry is not fresh", "no heartbeat from PX4", "no UAV reference received")
-"""Refusals of ``arm`` that a moment can cure (besides a reference that is too old)."""
+"""Refusals of ``arm`` that a moment can cure (besides a reference that is too old, and PX4's
+TEMPORARILY_REJECTED: e.g. its view of the setpoint stream not yet fresh)."""
 
 
 def _retryable(refusal: str) -> bool:
     return refusal.startswith(_RETRYABLE) or (refusal.startswith("UAV reference is")
-                                              and refusal.endswith(" s old"))
+                                              and refusal.endswith(" s old")) or (
+        refusal.startswith("PX4 refused:") and "TEMPORARILY_REJECTED" in refusal)
 
 
 def readiness(monitor: Monitor, max_odometry_age_s: float, max_reference_age_s: float

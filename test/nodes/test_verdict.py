@@ -92,14 +92,22 @@ READY = {"uav_controller: px4_link": {"level": 0, "message": "OFFBOARD"},
 def test_arm_is_retried_while_refused_for_freshness():
     monitor = FakeMonitor(READY, [(False, "odometry is not fresh (0.358 s old, limit 0.15 s)"),
                                   (False, "UAV reference is 0.400 s old"),
+                                  (False, "PX4 refused: MAV_CMD_DO_SET_MODE: "
+                                          "TEMPORARILY_REJECTED: refused by the autopilot; "
+                                          "autopilot said: Switching to Offboard denied: no "
+                                          "offboard signal"),
                                   (True, "armed in OFFBOARD")])
     assert bringup.arm_when_ready(FakeGraph(), monitor, 0.15, 0.3, 5.0) == "armed in OFFBOARD"
-    assert monitor.calls == 3
+    assert monitor.calls == 4
 
 
-def test_arm_refused_for_another_reason_fails_at_once():
-    monitor = FakeMonitor(READY, [(False, "UAV reference is more than 0.5 m from the vehicle")])
-    with pytest.raises(RuntimeError, match="arm refused: UAV reference is more than 0.5 m"):
+@pytest.mark.parametrize("refusal", [
+    "UAV reference is more than 0.5 m from the vehicle",
+    "PX4 refused: MAV_CMD_DO_SET_MODE: DENIED: refused by the autopilot",
+    "cannot arm in state killed"])
+def test_arm_refused_for_another_reason_fails_at_once(refusal):
+    monitor = FakeMonitor(READY, [(False, refusal)])
+    with pytest.raises(RuntimeError, match=f"arm refused: {refusal}"):
         bringup.arm_when_ready(FakeGraph(), monitor, 0.15, 0.3, 5.0)
     assert monitor.calls == 1
 
