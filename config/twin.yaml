@@ -7,7 +7,6 @@
 /**/twin:
   ros__parameters:
     physics_hz: 500.0           # 2 ms steps: half the CPU of 1 kHz, next to five other nodes
-    physics_realtime_priority: 50  # SCHED_FIFO: the "hardware" keeps real time (a warning if not allowed)
     dxl_port_link: /tmp/aerial_manip_ros/ttyDXL   # the arm bus pty, as /dev/ttyACM0 on the rig
     plant:
       start_position_m: [0.0, 0.0, 0.0]

@@ -89,9 +89,6 @@ _SERVOS = (TwinServoConfig(1, 0, 2048, 1), TwinServoConfig(2, 1, 2048, 1),
 class TwinNodeConfig:
     physics_hz: float = param(1000.0, units="Hz", min=250.0, read_only=True,
                               description="MuJoCo step rate")
-    physics_realtime_priority: int = param(0, min=0, max=99, read_only=True, description=(
-        "SCHED_FIFO priority of the physics thread (0: normal scheduling), so that the "
-        "twin keeps real time beside busy processes, as the hardware it stands for does"))
     truth_rate_hz: float = param(50.0, units="Hz", positive=True, read_only=True,
                                  description="rate of twin/odom_truth and twin/ee_truth")
     dxl_port_link: str = param("/tmp/aerial_manip_ros/ttyDXL", read_only=True,
@@ -132,8 +129,7 @@ class TwinNode(Node):
                           inertia_scale=cfg.plant.inertia_scale)
         plant.place(np.array(cfg.plant.start_position_m), cfg.plant.start_yaw_rad,
                     np.array(cfg.plant.initial_eta_rad), on_ground=cfg.plant.on_ground)
-        self.twin = RealtimeTwin(plant, physics_hz=cfg.physics_hz,
-                                 realtime_priority=cfg.physics_realtime_priority)
+        self.twin = RealtimeTwin(plant, physics_hz=cfg.physics_hz)
         self.px4 = Px4Emulator(cfg.px4, self.twin)
         self.dxl = DxlBusEmulator(cfg.dxl, self.twin, {
             s.servo_id: (s.joint, s.zero_offset_ticks, s.direction) for s in cfg.servos})

@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..drivers.timing import make_thread_realtime
 from .plant import PlantState, StateRecorder, TwinPlant
 
 LoopFn = Callable[[float, TwinPlant], bool | None]
@@ -67,7 +66,7 @@ class RealtimeTwin:
     """
 
     def __init__(self, plant: TwinPlant, *, physics_hz: float = 1000.0, realtime: bool = True,
-                 max_lag_s: float = 0.05, realtime_priority: int = 0) -> None:
+                 max_lag_s: float = 0.05) -> None:
         physics_hz = _positive_rate("physics_hz", physics_hz)
         if abs(physics_hz * plant.timestep_s - 1.0) > 1e-9:
             raise ValueError(f"physics_hz ({physics_hz}) must be 1/plant.timestep_s "
@@ -76,7 +75,6 @@ class RealtimeTwin:
         self.physics_hz = physics_hz
         self.realtime = bool(realtime)
         self.max_lag_s = _positive_rate("max_lag_s", max_lag_s)
-        self.realtime_priority = int(realtime_priority)
         self._dt_s = 1.0 / physics_hz
         self._lock = threading.Lock()
         self._loops: tuple[_Loop, ...] = ()
@@ -181,9 +179,6 @@ class RealtimeTwin:
     # -- physics thread --------------------------------------------------------------------------
 
     def _run(self) -> None:
-        refused = make_thread_realtime(self.realtime_priority)
-        if refused:
-            _log.warning("twin physics thread: %s", refused)
         plant, dt = self.plant, self._dt_s
         half_step = 0.5 * dt
         where = "step"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 
@@ -115,21 +114,6 @@ def test_a_late_thread_counts_an_overrun_and_resynchronizes():
     assert twin.overruns >= 1
     # the stall is lost, not caught up: simulated time lags the wall clock by about its length
     assert 0.2 < 0.8 - twin.time_s < 0.6
-
-
-def test_the_physics_thread_runs_sched_fifo_when_asked():
-    twin = RealtimeTwin(TwinPlant(), realtime_priority=10)
-    policies = []
-    twin.add_loop(100.0, lambda t_s, plant: policies.append(
-        os.sched_getscheduler(threading.get_native_id())), name="policy")
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except OSError:
-        pytest.skip("SCHED_FIFO not allowed here")
-    with twin:
-        time.sleep(0.05)
-    assert policies and set(policies) == {os.SCHED_FIFO}
 
 
 def test_an_exception_in_a_loop_stops_the_thread_and_surfaces_from_stop():
