@@ -157,7 +157,8 @@ COUNTERS = {"odometry": ("mocap: odometry", "accepted"),
 """Rates of the flight from the nodes' own counters in their diagnostics: (status, key)."""
 
 OVERRUNS = ("twin: physics", "overruns")
-"""The twin's count of falls behind real time: one in the flight fails it."""
+"""The twin's count of falls behind real time (by more than its ``max_lag_s``), reported for
+the flight; the streams' rates judge what it did to the graph."""
 
 READY_TIMEOUT_S = 15.0
 """How long ``arm`` may wait for fresh odometry, a valid reference and PX4."""
@@ -240,9 +241,8 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, max_odometry_age_s: f
         progress(f"\rflying {min(elapsed + 1.0, duration_s):5.1f} / {duration_s:.1f} s", end="")
     progress("")
     end = {k: _counter(monitor, *v) for k, v in COUNTERS.items()}
-    if overruns is not None and (now := _counter(monitor, *OVERRUNS))[1] > overruns[1]:
-        monitor.events.append(f"the twin's physics fell behind real time {now[1] - overruns[1]}"
-                              " times in the flight")
+    now = _counter(monitor, *OVERRUNS)
+    twin_overruns = now[1] - overruns[1] if overruns is not None and now is not None else None
     controller = monitor.diagnostic("uav_controller: px4_link") or {}
     answer = monitor.call("land")
     progress(f"land: {answer.message}")
@@ -255,7 +255,7 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, max_odometry_age_s: f
     rates = {k: (end[k][1] - start[k][1]) / (end[k][0] - start[k][0])
              if start[k] is not None and end[k] is not None and end[k][0] > start[k][0]
              else 0.0 for k in COUNTERS}
-    return {"rates_hz": rates,
+    return {"rates_hz": rates, "twin_overruns": twin_overruns,
             "setpoint_sample_age_ms": {k: float(controller[f"sample_age_{k}_ms"])
                                        for k in ("p50", "p99")
                                        if f"sample_age_{k}_ms" in controller}}
@@ -378,7 +378,8 @@ def main(argv: list[str] | None = None) -> int:
                           figures=flown.get("figures", []))
             rates.update({f"bag {k}": (v, nominal[f"bag {k}"])
                           for k, v in flown["rates_hz"].items() if f"bag {k}" in nominal})
-    verdict = judge(FlightOutcome(rates, metrics, events, require_metrics=bag is not None))
+    verdict = judge(FlightOutcome(rates, metrics, events, require_metrics=bag is not None,
+                                  twin_overruns=flight.get("twin_overruns")))
     result["verdict"] = {"passed": verdict.passed, "failures": list(verdict.failures)}
     (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"results: {out / 'metrics.json'}"

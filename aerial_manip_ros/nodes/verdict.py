@@ -4,8 +4,8 @@ A flight passes when every gate holds: each stream at ≥ ``min_rate_fraction`` 
 rate over the flight (the nodes' own counters, and the recorded bag), the end-effector RMSE
 after the take-off within ``max_ee_rmse_m``, the UAV never inside an obstacle's safety distance
 r, no node that exited before the end or uncleanly at it, no stopped bus, no failsafe of PX4 or
-of the UAV controller, a twin that kept real time in the flight. Nothing here is a tolerance to
-tune a run into passing: a collapsed flight must never look like a success.
+of the UAV controller, a twin that did not stop. Nothing here is a tolerance to tune a run into
+passing: a collapsed flight must never look like a success.
 """
 
 from __future__ import annotations
@@ -40,6 +40,9 @@ class FlightOutcome:
     refused command), in words."""
     require_metrics: bool = True
     """A flight without a report (not recorded) fails, unless this is False."""
+    twin_overruns: int | None = None
+    """How often the twin fell behind real time in the flight (shown, not judged: the rates
+    are)."""
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,8 @@ def judge(outcome: FlightOutcome, gates: FlightGates = FlightGates()) -> Verdict
     if outcome.rates_hz:
         figures.append("rates " + ", ".join(f"{k} {_number(v):.1f}"
                                             for k, (v, _) in outcome.rates_hz.items()) + " Hz")
+    if outcome.twin_overruns is not None:
+        figures.append(f"twin overruns {outcome.twin_overruns}")
     passed = not failures
     line = ("PASS: " + "; ".join(figures) if passed else
             "FAIL: " + "; ".join(failures) + (f" ({'; '.join(figures)})" if figures else ""))

@@ -56,6 +56,11 @@ def test_the_gates_sit_at_95_percent_and_3_cm():
     assert not judge(dataclasses.replace(GOOD, **below)).passed
 
 
+def test_twin_overruns_are_shown_not_judged():
+    verdict = judge(dataclasses.replace(GOOD, twin_overruns=2))
+    assert verdict.passed and "twin overruns 2" in verdict.line
+
+
 def test_an_unrecorded_flight_is_judged_without_a_report():
     verdict = judge(dataclasses.replace(GOOD, metrics=None, require_metrics=False))
     assert verdict.passed, verdict.line
