@@ -80,6 +80,12 @@ class Monitor(Node):
                          for name in ("arm", "start_mission", "land", "kill")}
         self.mocap_switch = self.create_client(SetBool, "twin/mocap_enabled")
 
+    def stop_listening(self) -> None:
+        """Unsubscribe from :attr:`STREAMS` (their first messages are what counted)."""
+        for subscription in self._streams.values():
+            self.destroy_subscription(subscription)
+        self._streams = {}
+
     def _seen(self, topic: str):
         def callback(msg) -> None:
             with self._lock:
@@ -223,8 +229,7 @@ def fly(graph: Graph, monitor: Monitor, duration_s: float, max_odometry_age_s: f
     of merit (rates over the flight, setpoint sample ages). ``on_start()`` is called at the
     mission start (where a benchmark starts measuring)."""
     monitor.wait_for(tuple(topic for topic, _ in Monitor.STREAMS), 60.0, graph)
-    for subscription in monitor._streams.values():  # seen: the verdict needs them no more
-        monitor.destroy_subscription(subscription)
+    monitor.stop_listening()  # seen: nothing needs them at 100 Hz in this process any more
     progress(f"arm: {arm_when_ready(graph, monitor, max_odometry_age_s, max_reference_age_s)}")
     answer = monitor.call("start_mission")
     if not answer.success:
