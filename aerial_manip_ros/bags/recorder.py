@@ -49,9 +49,10 @@ from .bagio import STORAGES, BagError, BagWriter, typestore
 GRAPH_TOPICS = (
     "odom", "mocap/pose", "joint_states", "reference/uav", "reference/arm",
     "reference/ee_desired", "setpoint/attitude", "setpoint/thrust", "estimates",
-    "mission/start", "diagnostics", "markers", "twin/odom_truth", "twin/ee_truth",
+    "mission/start", "/diagnostics", "markers", "twin/odom_truth", "twin/ee_truth",
 )
-"""The topics the nodes of the graph publish (relative: they follow a namespace)."""
+"""The topics the nodes of the graph publish (relative: they follow a namespace; the
+diagnostics are on /diagnostics whatever the namespace)."""
 
 RECORD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.BEST_EFFORT,

@@ -39,7 +39,7 @@ from .common import (
     COMMAND_QOS,
     ERROR,
     OK,
-    SENSOR_QOS,
+    SENSOR_PUB_QOS,
     WARN,
     Diagnostics,
     NodeStartupError,
@@ -90,7 +90,7 @@ class ArmControllerNode(Node):
         self._tau = np.zeros(len(self.names))
         self._stale_cycles = 0
         self._rate = RateMeter()
-        self._pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
+        self._pub = self.create_publisher(JointState, "joint_states", SENSOR_PUB_QOS)
         self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
                                  COMMAND_QOS, raw=True)
         self._wait_for_port(cfg.bus.port, cfg.port_wait_s)

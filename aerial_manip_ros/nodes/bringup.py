@@ -41,6 +41,7 @@ from ..core.errors import ConfigError
 from ..core.trajectory import MissionTrajectory
 from .arm_controller_node import ArmControllerNodeConfig
 from .common import (
+    DIAGNOSTICS_TOPIC,
     ERROR,
     OK,
     SENSOR_QOS,
@@ -75,7 +76,10 @@ class Monitor(Node):
         self._streams = {topic: self.create_subscription(msg_type, topic, self._seen(topic),
                                                          SENSOR_QOS)
                          for topic, msg_type in self.STREAMS}
-        self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 50)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 50)
+        # statuses are named "<node's fully qualified name without the />: <status>": this
+        # graph's are those of the nodes in this namespace
+        self._prefix = self.get_namespace().strip("/")
         self.clients_ = {name: self.create_client(Trigger, name)
                          for name in ("arm", "start_mission", "land", "kill")}
         self.mocap_switch = self.create_client(SetBool, "twin/mocap_enabled")
@@ -96,6 +100,8 @@ class Monitor(Node):
         now = time.monotonic()
         with self._lock:
             for s in msg.status:
+                if s.name.partition(":")[0].rpartition("/")[0] != self._prefix:
+                    continue  # a node of another namespace
                 values = {"level": s.level[0] if isinstance(s.level, bytes) else int(s.level),
                           "message": s.message, "received_s": now,
                           **{kv.key: kv.value for kv in s.values}}

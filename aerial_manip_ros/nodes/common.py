@@ -15,6 +15,7 @@ does not deliver here) or, beside a main thread that does other work, by :class:
 from __future__ import annotations
 
 import collections
+import logging
 import signal
 import sys
 import threading
@@ -26,9 +27,12 @@ from pathlib import Path
 import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.rcutils_logger import RcutilsLogger
+from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -43,7 +47,15 @@ from ..core.errors import ConfigError
 from ..core.params import param
 
 SENSOR_QOS = qos_profile_sensor_data
-"""Sensor streams (MOCAP poses, odometry, joint states): best effort, newest first."""
+"""Subscriptions to sensor streams (MOCAP poses, odometry, joint states): best effort, depth 5
+(a late sample is worth nothing; the newest counts). Matches reliable and best-effort
+publishers alike."""
+SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
+"""Publishers of sensor streams: reliable, so that a subscriber with the default (reliable) QoS
+— RViz, MoveIt, ``ros2 topic echo`` — connects too; to a best-effort subscriber a reliable
+writer sends best effort (no acknowledgements, no resends)."""
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -123,24 +135,31 @@ class RateMeter:
         return (len(self._times) - 1) / span if span > 0 else 0.0
 
 
-def status(name: str, level: int, message: str, **values: object) -> DiagnosticStatus:
-    """A DiagnosticStatus; ``values`` become its key/value pairs (floats with 4 significant
-    digits)."""
+DIAGNOSTICS_TOPIC = "/diagnostics"
+"""Where diagnostic_aggregator and rqt_robot_monitor look: absolute, whatever the namespace
+(each status is named after the node's fully qualified name)."""
+
+
+def status(name: str, level: int, message: str, hardware_id: str = "", **values: object
+           ) -> DiagnosticStatus:
+    """A DiagnosticStatus; ``hardware_id`` the device it is about (a serial port, a MAVLink
+    URL), empty for a status of software; ``values`` become its key/value pairs (floats with 4
+    significant digits)."""
     pairs = [KeyValue(key=k, value=f"{v:.4g}" if isinstance(v, float) else str(v))
              for k, v in values.items()]
     return DiagnosticStatus(level=bytes([level]), name=name, message=message,
-                            hardware_id="aerial_manip_ros", values=pairs)
+                            hardware_id=hardware_id, values=pairs)
 
 
 class Diagnostics:
-    """Publishes ``diagnostics`` (relative, so it follows the node's namespace) at ``rate_hz``
-    from the statuses ``collect()`` returns."""
+    """Publishes on :data:`DIAGNOSTICS_TOPIC` at ``rate_hz`` the statuses ``collect()``
+    returns, each named ``<node's fully qualified name>: <status name>``."""
 
     def __init__(self, node: Node, collect: Callable[[], Sequence[DiagnosticStatus]],
                  rate_hz: float = 2.0, callback_group=None) -> None:
         self._node = node
         self._collect = collect
-        self._pub = node.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self._pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._timer = node.create_timer(1.0 / rate_hz, self.publish,
                                         callback_group=callback_group)
 
@@ -224,6 +243,47 @@ class SpinThread:
             self.executor.shutdown(timeout_sec=timeout_s)
 
 
+PACKAGE_LOGGER = "aerial_manip_ros"
+"""The Python logger of the package's modules (drivers, twin): ``logging.getLogger(__name__)``."""
+
+_SEVERITY = ((logging.CRITICAL, LoggingSeverity.FATAL), (logging.ERROR, LoggingSeverity.ERROR),
+             (logging.WARNING, LoggingSeverity.WARN), (logging.INFO, LoggingSeverity.INFO))
+
+
+class RosLogHandler(logging.Handler):
+    """Python ``logging`` records to a ROS logger: the console as ROS prints it, the ROS log
+    files and — once :attr:`target` is a node's logger — /rosout. Each message starts with the
+    last part of the Python logger's name (``[xm430_bus] …``)."""
+
+    def __init__(self, target: RcutilsLogger) -> None:
+        super().__init__(logging.DEBUG)
+        self.target = target
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            severity = next((sev for level, sev in _SEVERITY if record.levelno >= level),
+                            LoggingSeverity.DEBUG)
+            source = record.name.rpartition(".")[2]
+            self.target.log(f"[{source}] {self.format(record)}", severity)
+        except Exception:  # a log line must never take a driver thread down
+            self.handleError(record)
+
+
+def forward_python_logging(target: RcutilsLogger) -> RosLogHandler:
+    """Route the package's Python log records (INFO and up) to ``target``; called again, it
+    re-targets the one handler (the process's logger at start-up, the node's once built)."""
+    log = logging.getLogger(PACKAGE_LOGGER)
+    handler = next((h for h in log.handlers if isinstance(h, RosLogHandler)), None)
+    if handler is None:
+        handler = RosLogHandler(target)
+        log.addHandler(handler)
+    handler.target = target
+    if log.level == logging.NOTSET:
+        log.setLevel(logging.INFO)
+    log.propagate = False  # not again on stderr through a root handler
+    return handler
+
+
 class NodeStartupError(RuntimeError):
     """The node cannot start (a device missing, a driver refusing): exit status 1."""
 
@@ -289,11 +349,18 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
     """
     from .ros_params import ParamBinding  # (ros_params imports this module)
 
-    init_process(args)
+    try:
+        init_process(args)
+    except RCLError as err:  # a params file that does not exist or does not parse, …
+        reason = str(err).split(", at ")[0]
+        print(f"[{name}] cannot start: {reason}", file=sys.stderr, flush=True)
+        return 2 if "param" in reason.lower() else 1
+    forward_python_logging(rclpy.logging.get_logger(name))
     node = None
     code = 0
     try:
         node = factory()
+        forward_python_logging(node.get_logger())
         process: ProcessConfig = ParamBinding(node, ProcessConfig).config
         executor = make_executor(process.executor)
         executor.add_node(node)

@@ -25,6 +25,7 @@ from .cdr import decode_pose_stamped, encode_odometry
 from .common import (
     ERROR,
     OK,
+    SENSOR_PUB_QOS,
     SENSOR_QOS,
     WARN,
     Diagnostics,
@@ -54,7 +55,7 @@ class MocapNode(Node):
         self.params.check_undeclared()
         cfg: MocapNodeConfig = self.params.config
         self.filter = MocapFilter(cfg.filter)
-        self._pub = self.create_publisher(Odometry, "odom", SENSOR_QOS)
+        self._pub = self.create_publisher(Odometry, "odom", SENSOR_PUB_QOS)
         self.create_subscription(PoseStamped, "mocap/pose", self._on_pose, SENSOR_QOS, raw=True)
         self._rate = RateMeter()
         self._throttle = ThrottledLog(None, 1.0)

@@ -40,7 +40,7 @@ from ..twin.scenario import PlantConfig
 from .common import (
     ERROR,
     OK,
-    SENSOR_QOS,
+    SENSOR_PUB_QOS,
     WARN,
     Diagnostics,
     RateMeter,
@@ -138,9 +138,9 @@ class TwinNode(Node):
         self.twin.add_loop(cfg.mocap.rate_hz, self._capture, name="mocap")
         self.twin.add_loop(cfg.truth_rate_hz, self._capture_truth, name="truth")
 
-        self._pose_pub = self.create_publisher(PoseStamped, "mocap/pose", SENSOR_QOS)
-        self._truth_pub = self.create_publisher(Odometry, "twin/odom_truth", SENSOR_QOS)
-        self._ee_pub = self.create_publisher(PointStamped, "twin/ee_truth", SENSOR_QOS)
+        self._pose_pub = self.create_publisher(PoseStamped, "mocap/pose", SENSOR_PUB_QOS)
+        self._truth_pub = self.create_publisher(Odometry, "twin/odom_truth", SENSOR_PUB_QOS)
+        self._ee_pub = self.create_publisher(PointStamped, "twin/ee_truth", SENSOR_PUB_QOS)
         self.create_service(SetBool, "twin/mocap_enabled", self._set_mocap_enabled)
         self._mocap_enabled = True
         self._queue: list[tuple[float, int, object]] = []  # (release time, seq, message)

@@ -148,14 +148,15 @@ def record_graph(path: Path, storage: str, rounds: int, namespace: str = "") -> 
     (resolved) topic."""
     prefix = f"/{namespace}" if namespace else ""
     published: dict[str, list] = {f"{prefix}/{t}": [] for t in (
-        "mocap/pose", "joint_states", "diagnostics", "mission/start")}
+        "mocap/pose", "joint_states", "mission/start")}
+    published["/diagnostics"] = []  # absolute, whatever the namespace
     with closing(Node("probe", namespace=namespace)) as probe:
         pubs = {
             "mocap/pose": (probe.create_publisher(PoseStamped, "mocap/pose", SENSOR_QOS), pose),
             "joint_states": (probe.create_publisher(JointState, "joint_states", SENSOR_QOS),
                              joints),
-            "diagnostics": (probe.create_publisher(DiagnosticArray, "diagnostics", 10),
-                            diagnostics),
+            "/diagnostics": (probe.create_publisher(DiagnosticArray, "/diagnostics", 10),
+                             diagnostics),
         }
         start_pub = probe.create_publisher(Header, "mission/start", LATCHED_QOS)
         # latched before the recorder is up: it must still be recorded
@@ -173,13 +174,13 @@ def record_graph(path: Path, storage: str, rounds: int, namespace: str = "") -> 
                 for topic, (pub, make) in pubs.items():
                     msg = make(i)
                     pub.publish(msg)
-                    published[f"{prefix}/{topic}"].append(msg)
+                    published[topic if topic.startswith("/") else f"{prefix}/{topic}"].append(msg)
                 end = time.monotonic() + 0.02
                 spin(nodes, lambda end=end: time.monotonic() >= end, 1.0)
             pose_topic, joint_topic = f"{prefix}/mocap/pose", f"{prefix}/joint_states"
             assert spin(nodes, lambda: recorder.message_counts().get(pose_topic, 0) >= rounds
                         and recorder.message_counts().get(joint_topic, 0) >= rounds
-                        and recorder.message_counts().get(f"{prefix}/diagnostics", 0) >= rounds,
+                        and recorder.message_counts().get("/diagnostics", 0) >= rounds,
                         5.0), recorder.message_counts()
             end = time.monotonic() + 0.3  # the rest of the diagnostics
             spin(nodes, lambda: time.monotonic() >= end, 1.0)
@@ -231,7 +232,7 @@ def test_recorder_round_trip_every_message_equal_and_the_latched_start(graph_bag
     assert topics["/mocap/pose"].msgtype == "geometry_msgs/msg/PoseStamped"
     assert topics["/joint_states"].msgtype == "sensor_msgs/msg/JointState"
     assert topics["/diagnostics"].msgtype == "diagnostic_msgs/msg/DiagnosticArray"
-    assert set(topics) <= {"/" + t for t in GRAPH_TOPICS}
+    assert set(topics) <= {t if t.startswith("/") else "/" + t for t in GRAPH_TOPICS}
 
 
 def test_recorded_mcap_opens_with_the_mcap_reader_and_metadata_has_what_bag_info_needs(
