@@ -14,12 +14,18 @@ Outputs at ``rate_hz``: ``reference/uav`` (MultiDOFJointTrajectory: p_W_Bd, ψ_d
 (visualization_msgs/MarkerArray: obstacles as spheres of radius R and r, the end-effector
 path, the UAV reference path) at ``marker_rate_hz``.
 
+While the odometry or the joint states are older than ``state_timeout_s`` (node clock: with
+``use_sim_time``, sim time) the NSB does not step and no reference is published: the controllers
+hold (their reference timeouts) and ``arm`` is refused, rather than a reference integrated
+against a stopped bus or a lost MOCAP.
+
 Odometry, joint states and the UAV and arm references are handled as CDR bytes (:mod:`.cdr`),
 never as Python messages.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 
@@ -46,6 +52,7 @@ from .cdr import (
 )
 from .common import (
     COMMAND_QOS,
+    ERROR,
     LATCHED_QOS,
     OK,
     SENSOR_QOS,
@@ -143,6 +150,7 @@ class ReferenceNode(Node):
         self._joints: tuple[float, np.ndarray, np.ndarray] | None = None
         self._ee_topic: PointReference | None = None
         self._hold_W_E: np.ndarray | None = None
+        self._paused: list[str] = []  # the stale inputs the NSB waits for
         self._dt = 1.0 / cfg.rate_hz
         self._rate = RateMeter()
         self._ee_msg = PointStamped()  # published, rewritten in place
@@ -217,12 +225,39 @@ class ReferenceNode(Node):
             return ref.p_W, np.zeros(3)
         return self._hold_W_E, np.zeros(3)
 
+    def _ages(self, now: float) -> dict[str, float]:
+        """Age (s, node clock) of the newest odometry and joint states; inf before the first."""
+        return {"odometry_age_s": now - self._odom.stamp_s if self._odom else math.inf,
+                "joint_states_age_s": now - self._joints[0] if self._joints else math.inf}
+
+    def _stale(self, now: float) -> list[str]:
+        """The inputs older than ``state_timeout_s`` (names as in :meth:`_ages`)."""
+        timeout = self.params.config.state_timeout_s
+        return [k for k, v in self._ages(now).items() if v > timeout]
+
     def _tick(self) -> None:
         self._take_state()
         odom, joints = self._odom, self._joints
         if odom is None or joints is None:
             return
         now = ros_now_s(self)
+        # a step on a stale state would integrate the reference against a vehicle or an arm
+        # that is not where the state says (a stopped bus: the arm's rates never happen, and
+        # the UAV reference drifts to make up for them): no reference at all, so that the
+        # controllers hold (their reference timeouts) and arming is refused
+        stale = self._stale(now)
+        if stale:
+            if stale != self._paused:
+                ages = self._ages(now)
+                self.get_logger().warning(
+                    "not stepping the NSB: " + ", ".join(
+                        f"{k.removesuffix('_age_s')} {ages[k]:.2f} s old" for k in stale)
+                    + f" (state_timeout_s {self.params.config.state_timeout_s} s)")
+            self._paused = stale
+            return
+        if self._paused:
+            self.get_logger().info("odometry and joint states fresh again: stepping the NSB")
+            self._paused = []
         euler = R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))
         q = np.concatenate([odom.p_W_B, euler, joints[1]])
         with self._lock:
@@ -294,14 +329,20 @@ class ReferenceNode(Node):
 
     def _diagnostics(self):
         now = ros_now_s(self)
-        timeout = self.params.config.state_timeout_s
-        ages = {"odometry_age_s": now - self._odom.stamp_s if self._odom else float("inf"),
-                "joint_states_age_s": now - self._joints[0] if self._joints else float("inf")}
-        stale = [k for k, v in ages.items() if v > timeout]
+        ages = self._ages(now)
+        stale = self._stale(now)
         started = self._mission_start_s is not None
-        message = (f"waiting for {', '.join(stale)}" if stale else
-                   f"mission at {now - self._mission_start_s:.1f} s" if started else "holding")
-        return [status("nsb", WARN if stale else OK, message, rate_hz=self._rate.rate_hz(),
+        never = [k for k in stale if math.isinf(ages[k])]
+        if stale:
+            level = ERROR if started else WARN
+            message = (f"waiting for {', '.join(never)}" if never else
+                       f"not stepping: {', '.join(stale)} over {self.params.config.state_timeout_s}"
+                       " s")
+        else:
+            level = OK
+            message = (f"mission at {now - self._mission_start_s:.1f} s" if started
+                       else "holding")
+        return [status("nsb", level, message, rate_hz=self._rate.rate_hz(),
                        damping=float(self.nsb.last_damping), **ages)]
 
 
