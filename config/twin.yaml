@@ -19,8 +19,8 @@
       attitude_noise_rad: 0.0087
       latency_s: 0.004
       dropout_probability: 0.0
-    px4:
-      url: udpout:127.0.0.1:14550
+    px4:                        # off PX4's (14540, 14550, 14580, 18570) and QGC's (14550)
+      url: udpout:127.0.0.1:6550  # ports, and below DDS's (7400 and up)
     dxl:
       physics_loop_hz: 500.0
       serve_realtime_priority: 50   # the "servos" answer on time next to five busy processes
@@ -80,7 +80,7 @@
       gamma_Fq: [0.01, 0.01, 0.0]
       m_hat0_kg: 3.1
     link:
-      url: udpin:127.0.0.1:14550
+      url: udpin:127.0.0.1:6550   # the twin's PX4 (twin.px4.url)
 
 /**/arm_controller:
   ros__parameters:

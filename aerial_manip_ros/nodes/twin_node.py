@@ -44,6 +44,7 @@ from .common import (
     WARN,
     Diagnostics,
     RateMeter,
+    ros_now_s,
     run_node,
     s_to_stamp,
     status,
@@ -182,17 +183,17 @@ class TwinNode(Node):
         p = state.p_W_B + self._rng.normal(0.0, cfg.position_noise_m, 3)
         dq = small_rotation_quat(self._rng.normal(0.0, cfg.attitude_noise_rad, 3))
         q = quat_normalize(quat_multiply(state.quat_W_B_wxyz, dq))
-        stamp = time.time()  # captured now: the physics thread is where the vehicle is
+        stamp = ros_now_s(self)  # captured now: the physics thread is where the vehicle is
         msg = PoseStamped()
         msg.header.stamp = s_to_stamp(stamp)
         msg.header.frame_id = cfg.frame_id
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = map(float, p)
         msg.pose.orientation = quat_msg(q)
-        self._enqueue(stamp + cfg.latency_s, msg)
+        self._enqueue(time.monotonic() + cfg.latency_s, msg)
 
     def _capture_truth(self, t_s: float, plant: TwinPlant) -> None:
         state = self.twin.snapshot()
-        stamp = time.time()
+        stamp = ros_now_s(self)
         odom = odometry_msg(OdometrySample(stamp, state.p_W_B, state.quat_W_B_wxyz,
                                            state.v_W_B, state.omega_B, np.zeros((6, 6)),
                                            np.zeros((6, 6))), WORLD_FRAME, BASE_FRAME)
@@ -200,10 +201,12 @@ class TwinNode(Node):
         ee.header.stamp = odom.header.stamp
         ee.header.frame_id = WORLD_FRAME
         ee.point.x, ee.point.y, ee.point.z = map(float, state.p_W_E)
-        self._enqueue(stamp, odom)
-        self._enqueue(stamp, ee)
+        release = time.monotonic()
+        self._enqueue(release, odom)
+        self._enqueue(release, ee)
 
     def _enqueue(self, release_s: float, msg: object) -> None:
+        """``msg`` to be published at ``release_s`` (``time.monotonic()``)."""
         with self._cv:
             self._seq += 1
             heapq.heappush(self._queue, (release_s, self._seq, msg))
@@ -220,7 +223,7 @@ class TwinNode(Node):
                 if self._stop.is_set():
                     return
                 release, _, msg = self._queue[0]
-                delay = release - time.time()
+                delay = release - time.monotonic()
                 if delay > 0:
                     self._cv.wait(delay)
                     continue

@@ -120,9 +120,12 @@ _SUPPORTED_TYPE_MASK = _IGNORED_RATES | mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IG
 class Px4EmulatorConfig:
     """The emulated autopilot: link, rates, PX4 parameters, true thrust curve, battery, hooks."""
 
-    url: str = param("udpout:127.0.0.1:14550",
+    url: str = param("udpout:127.0.0.1:6550",
                      description="pymavlink URL; like PX4 SITL, udpout to the ground station's "
-                                 "udpin port (the peer's address is learnt from nothing else)")
+                                 "udpin port (the peer's address is learnt from nothing else). "
+                                 "6550: off the ports of a PX4 SITL (14540, 14550, 14580, "
+                                 "18570) and QGroundControl (14550) on the same machine, and "
+                                 "below DDS's (7400 and up)")
     system_id: int = param(1, min=1, max=255, description="MAVLink system id (MAV_SYS_ID)")
     component_id: int = param(1, min=1, max=255,
                               description="MAVLink component id (1: MAV_COMP_ID_AUTOPILOT1)")

@@ -15,6 +15,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -504,3 +505,34 @@ def test_signing_rejects_unsigned_and_wrongly_signed_messages(tmp_path):
         status = r.emu.status()
         assert status.last_setpoint.thrust == pytest.approx(0.4)
         assert (status.rejected_unsigned, status.rejected_bad_signature) == (1, 1)
+
+
+# -- ports -----------------------------------------------------------------------------------
+
+PX4_AND_GCS_PORTS = {
+    14550,                                  # QGroundControl; PX4's GCS link
+    *range(14540, 14550), *range(14580, 14590), *range(18570, 18580),  # PX4 SITL instances
+    *range(14280, 14290), 13030, 13280,     # PX4 SITL onboard payload, gimbal
+    4560,                                   # PX4's simulator link (TCP)
+    14555, 14557,                           # MAVROS's defaults
+}
+DDS_FIRST_PORT = 7400  # RTPS port base: domain 0 and up use 7400 + 250·domain + …
+
+
+def _port(url: str) -> int:
+    return int(url.rsplit(":", 1)[1])
+
+
+def test_the_twin_mavlink_port_is_off_px4_qgc_and_dds_ports():
+    """A twin started beside a PX4 SITL or QGroundControl must not swap traffic with them."""
+    import yaml
+
+    twin_yaml = yaml.safe_load(
+        (Path(__file__).resolve().parents[2] / "config" / "twin.yaml").read_text())
+    twin_url = twin_yaml["/**/twin"]["ros__parameters"]["px4"]["url"]
+    link_url = twin_yaml["/**/uav_controller"]["ros__parameters"]["link"]["url"]
+    assert _port(twin_url) == _port(link_url)  # the two ends meet
+    for url in (twin_url, Px4EmulatorConfig().url):
+        port = _port(url)
+        assert port not in PX4_AND_GCS_PORTS and port < DDS_FIRST_PORT, url
+        assert "127.0.0.1" in url  # loopback only
