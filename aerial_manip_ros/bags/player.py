@@ -13,6 +13,10 @@ its receive time in the bag. With ``loop`` it starts over; otherwise it reports 
 ``diagnostics`` and, with ``exit_when_done``, the process exits (status 0, 1 when the bag
 could not be read to its end). In-process (no ``main``) the node stays up when done.
 
+With ``clock_hz`` > 0 it also publishes ``/clock`` (rosgraph_msgs/Clock: the bag's receive time
+of the newest message played), so that nodes started with ``use_sim_time`` judge the ages of the
+recorded messages against the recorded time, not the wall clock.
+
 Run: ``aerial-manip-play --ros-args -p bag_path:=bags/flight1 -p rate:=2.0``.
 """
 
@@ -26,11 +30,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import ReaderError
+from rosgraph_msgs.msg import Clock
 
 from ..core.errors import ConfigError
 from ..core.params import param
@@ -46,6 +52,11 @@ from ..nodes.common import (
 from ..nodes.ros_params import ParamBinding
 from .bagio import BagError, bag_topics, typestore
 from .recorder import is_latched_topic, message_class
+
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
+"""/clock as rclpy's TimeSource subscribes to it (best effort: only the newest counts)."""
 
 PLAY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE,
@@ -66,6 +77,10 @@ class PlayerNodeConfig:
                                              "subscribers to match")
     exit_when_done: bool = param(True, read_only=True, description=(
         "the process exits once the bag has been played (not with loop)"))
+    clock_hz: float = param(0.0, units="Hz", min=0.0, max=1000.0, read_only=True, description=(
+        "publish /clock (the bag's receive times) at this rate while playing, as `ros2 bag "
+        "play --clock`: nodes run with use_sim_time see the recorded messages as fresh; 0: no "
+        "/clock"))
 
 
 def iter_raw(path: Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
@@ -123,6 +138,8 @@ class PlayerNode(Node):
             f"playing {self.bag_path}: {', '.join(self.topic_types) or 'no topics'} at "
             f"rate {cfg.rate:g}{' (loop)' if cfg.loop else ''}")
         Diagnostics(self, self._diagnostics)
+        self._clock_pub = (self.create_publisher(Clock, "/clock", CLOCK_QOS)
+                           if cfg.clock_hz > 0 else None)
         self._thread = threading.Thread(target=self._run, name="bag-player", daemon=True)
         self._thread.start()
 
@@ -186,6 +203,8 @@ class PlayerNode(Node):
     def _play_once(self, rate: float) -> None:
         t0 = time.monotonic()
         t_first = None
+        clock_period_ns = int(1e9 / self.params.config.clock_hz) if self._clock_pub else 0
+        next_clock_ns = 0
         for topic, t_ns, data in iter_raw(self.bag_path, set(self.topic_types)):
             if t_first is None:
                 t_first = t_ns
@@ -194,6 +213,11 @@ class PlayerNode(Node):
                 return
             if self._stop.is_set():
                 return
+            if self._clock_pub is not None and t_ns >= next_clock_ns:
+                # the time first, then the message it makes fresh
+                self._clock_pub.publish(Clock(clock=Time(sec=t_ns // 1_000_000_000,
+                                                         nanosec=t_ns % 1_000_000_000)))
+                next_clock_ns = t_ns + clock_period_ns
             self._publishers_by_topic[topic].publish(data)
             with self._lock:
                 self._counts[topic] += 1

@@ -547,3 +547,40 @@ def test_bad_bags_exit_1_with_one_line_not_a_traceback(case, tmp_path):
     assert proc.returncode == 1, proc.stderr
     assert "cannot start" in proc.stderr and reason in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+# -- sim time --------------------------------------------------------------------------------
+
+FLIGHT_BAG = Path(__file__).resolve().parents[1] / "data" / "twin_example2"
+
+
+@pytest.mark.parametrize("sim_time", [True, False], ids=["use_sim_time", "wall_clock"])
+def test_a_replayed_flight_is_fresh_under_use_sim_time_and_stale_on_the_wall_clock(
+        sim_time, ros):
+    """The player's /clock (the bag's times) is what a node run with use_sim_time measures
+    ages against: the reference steps on the recorded odometry and joint states; on the wall
+    clock the same messages are minutes old and it must not."""
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    from aerial_manip_ros.nodes.reference_node import ReferenceNode
+
+    with closing(ReferenceNode(parameter_overrides=params(use_sim_time=sim_time, **{
+            "ee_reference.source": "topic", "state_timeout_s": 0.2}))) as reference, \
+            closing(Node("listener")) as listener:
+        refs = listen(listener, MultiDOFJointTrajectory, "/reference/uav")
+        with closing(PlayerNode(parameter_overrides=params(
+                bag_path=str(FLIGHT_BAG), topics=["/odom", "/joint_states"], clock_hz=100.0,
+                start_delay_s=0.3, exit_when_done=False))) as player:
+            nodes = [reference, listener, player]
+            spin(nodes, lambda: len(refs) >= 50 or (not sim_time and player.message_counts()
+                                                    .get("/odom", 0) >= 200), 10.0)
+            played = player.message_counts()
+    assert played["/odom"] > 0 and played["/joint_states"] > 0
+    if sim_time:
+        assert len(refs) >= 50, f"{len(refs)} references from {played}"
+        stamps = [m.header.stamp.sec for _, m in refs]  # stamped on the bag's clock
+        bag_start_s = yaml.safe_load((FLIGHT_BAG / "metadata.yaml").read_text())[
+            "rosbag2_bagfile_information"]["starting_time"]["nanoseconds_since_epoch"] // 10**9
+        assert all(abs(s - bag_start_s) < 120 for s in stamps)
+    else:
+        assert refs == []
