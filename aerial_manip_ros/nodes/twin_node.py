@@ -264,7 +264,8 @@ class TwinNode(Node):
         mocap = status("mocap", OK if self._mocap_enabled else WARN,
                        "publishing" if self._mocap_enabled else "cut by twin/mocap_enabled",
                        rate_hz=self._published.rate_hz(), dropped=self._dropped)
-        px4_status = status("px4", OK, px4.mode, armed=px4.armed, failsafe=px4.failsafe,
+        px4_status = status("px4", OK, px4.mode, hardware_id=self.params.config.px4.url,
+                            armed=px4.armed, failsafe=px4.failsafe,
                             setpoint_rate_hz=float(px4.setpoint_rate_hz),
                             setpoints_received=px4.setpoints_received,
                             odometry_received=px4.odometry_received)
