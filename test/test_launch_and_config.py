@@ -1,15 +1,34 @@
 """The launch files and the ROS parameter files they start the nodes with.
 
-`launch` is not installed here (PyPI has no ROS 2 launch), so the launch files are checked
-statically: their launch_ros ``Node(...)`` calls, read with ``ast``. The parameter files are
-checked by the nodes' own parameter bindings: every key must be a parameter the node declares,
-with a value its configuration accepts.
+The launch files are run from an install prefix made here (ament_index finds the package's
+share directory there) in two ways:
+
+- always, against stand-ins of launch and launch_ros that record each action's arguments
+  (PyPI has no ROS 2 launch): the declared arguments and their defaults, each node's package,
+  executable, namespace, parameters and remappings, the include of rig.launch.py by
+  twin.launch.py, the controllers' on-exit callback (shutdown or respawn) and respawn flag, and
+  the robot_state_publisher / rviz2 actions, called as launch would call them (the URDF they
+  pass is the one of the parameter file);
+- where launch and launch_ros import (a sourced Jazzy environment), with launch itself: the
+  declared arguments through the include, and whole launches of stand-in executables (shell
+  scripts recording their command line and parameter files) in which a controller exits.
+
+The parameter files are checked by the nodes' own parameter bindings: every key must be a
+parameter the node declares, with a value its configuration accepts.
 """
 
 from __future__ import annotations
 
 import ast
 import importlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import types
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -49,41 +68,152 @@ def _console_scripts() -> dict[str, str]:
     raise AssertionError('setup.py: setup() has no literal entry_points')
 
 
-def _launch_tree(name: str) -> ast.Module:
-    path = ROOT / 'launch' / name
-    return ast.parse(path.read_text(), filename=str(path))
+# -- launch files ---------------------------------------------------------------------------
 
 
-def _node_calls(tree: ast.Module) -> list[dict[str, ast.expr]]:
-    """The keyword arguments of every ``Node(...)`` call."""
-    calls = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Call):
-            func = node.func
-            name = func.id if isinstance(func, ast.Name) else getattr(func, 'attr', None)
-            if name == 'Node':
-                assert not node.args, f'line {node.lineno}: Node() takes keywords only'
-                assert all(k.arg is not None for k in node.keywords), (
-                    f'line {node.lineno}: no **kwargs, so that the call can be checked')
-                calls.append({k.arg: k.value for k in node.keywords})
-    return calls
+def _install_prefix(tmp_path: Path, *packages: str) -> Path:
+    """An install prefix as colcon makes it, for ament_index (AMENT_PREFIX_PATH): the package's
+    share/ (config/ as in the source tree, launch/ copied: ros2 launch does not follow
+    symlinks), plus an empty index entry for each of ``packages`` (robot_state_publisher,
+    rviz2: "installed")."""
+    prefix = tmp_path / 'install'
+    index = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
+    index.mkdir(parents=True)
+    share = prefix / 'share' / PACKAGE
+    share.mkdir()
+    (share / 'config').symlink_to(CONFIG)
+    (share / 'launch').mkdir()
+    for name in LAUNCH_FILES:
+        shutil.copy(ROOT / 'launch' / name, share / 'launch' / name)
+    for name in (PACKAGE, *packages):
+        (index / name).touch()
+    return prefix
 
 
-def _literal(call: dict[str, ast.expr], key: str) -> str:
-    assert key in call, f'a Node() call has no {key}='
-    value = call[key]
-    assert isinstance(value, ast.Constant) and isinstance(value.value, str), (
-        f'{key}= must be a string literal')
-    return value.value
+@pytest.fixture
+def install(tmp_path, monkeypatch):
+    """``install(*packages)``: the prefix of :func:`_install_prefix`, first on
+    AMENT_PREFIX_PATH."""
+
+    def make(*packages: str) -> Path:
+        prefix = _install_prefix(tmp_path / f'p{len(list(tmp_path.iterdir()))}', *packages)
+        monkeypatch.setenv('AMENT_PREFIX_PATH', os.pathsep.join(
+            [str(prefix), *filter(None, [os.environ.get('AMENT_PREFIX_PATH')])]))
+        return prefix
+
+    return make
 
 
-# -- launch files (static) ---------------------------------------------------------------------
+def _has_launch() -> bool:
+    try:
+        import launch.actions  # noqa: F401
+        import launch_ros.actions  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+NEEDS_LAUNCH = pytest.mark.skipif(
+    not _has_launch(), reason='launch and launch_ros are not importable (PyPI has no ROS 2 '
+    'launch): run these in a sourced Jazzy environment (ros2 launch)')
+
+
+# -- launch files against stand-ins of launch and launch_ros (always) --------------------------
+
+
+class _Recorded:
+    """A stand-in of a launch or launch_ros class: keeps its constructor's arguments."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.args, self.kwargs = args, kwargs
+
+    @property
+    def kind(self) -> str:
+        return type(self).__name__
+
+    def __repr__(self) -> str:
+        return f'{self.kind}{self.args}{self.kwargs}'
+
+
+def _standin(module_name: str) -> types.ModuleType:
+    """A module whose every attribute is a :class:`_Recorded` subclass of that name."""
+    module = types.ModuleType(module_name)
+    module.__path__ = []  # a package: its submodules come from sys.modules
+    classes: dict[str, type] = {}
+
+    def attribute(name: str) -> type:
+        if name.startswith('__'):
+            raise AttributeError(name)
+        return classes.setdefault(name, type(name, (_Recorded,), {}))
+
+    module.__getattr__ = attribute
+    return module
+
+
+LAUNCH_MODULES = ('launch', 'launch.actions', 'launch.conditions', 'launch.launch_description',
+                  'launch.launch_description_sources', 'launch.substitutions', 'launch_ros',
+                  'launch_ros.actions', 'launch_ros.parameter_descriptions')
+
+
+def _describe(launch_file: str, monkeypatch, share: Path) -> list:
+    """The entities of generate_launch_description() of the installed ``launch_file``, built
+    from stand-ins of every launch and launch_ros module."""
+    for name in LAUNCH_MODULES:
+        monkeypatch.setitem(sys.modules, name, _standin(name))
+    path = share / 'launch' / launch_file
+    namespace: dict = {'__name__': 'launch_file', '__file__': str(path)}
+    exec(compile(path.read_text(), str(path), 'exec'), namespace)
+    description = namespace['generate_launch_description']()
+    assert description.kind == 'LaunchDescription'
+    (entities,) = description.args
+    return list(entities)
+
+
+def _of(entities: list, kind: str) -> list[_Recorded]:
+    return [e for e in entities if isinstance(e, _Recorded) and e.kind == kind]
+
+
+def _config(value) -> str | None:
+    """The name of a LaunchConfiguration stand-in, else None."""
+    if isinstance(value, _Recorded) and value.kind == 'LaunchConfiguration':
+        return value.args[0]
+    return None
+
+
+def _typed(value, expected_type: type) -> str | None:
+    """The launch argument behind ParameterValue(LaunchConfiguration(name), value_type=...)."""
+    assert isinstance(value, _Recorded) and value.kind == 'ParameterValue', value
+    assert value.kwargs.get('value_type') is expected_type, value
+    return _config(value.args[0])
+
+
+def _arguments(entities: list) -> dict[str, dict]:
+    return {a.args[0]: a.kwargs for a in _of(entities, 'DeclareLaunchArgument')}
+
+
+def _nodes(entities: list) -> dict[str, dict]:
+    nodes = [n.kwargs for n in _of(entities, 'Node')]
+    names = [n['name'] for n in nodes]
+    assert len(names) == len(set(names)), f'a node is started twice: {names}'
+    return dict(zip(names, nodes, strict=True))
+
+
+RIG_ARGUMENTS = {'params_file', 'namespace', 'use_sim_time', 'mocap_pose_topic', 'autostart',
+                 'on_controller_exit', 'robot_state_publisher', 'rviz'}
+BOOL_ARGUMENTS = {'use_sim_time': 'false', 'autostart': 'true',
+                  'robot_state_publisher': 'true', 'rviz': 'false'}
+
+
+def _context(**configurations):
+    """A stand-in of launch's LaunchContext for the launch files' callbacks."""
+    return types.SimpleNamespace(is_shutdown=False, launch_configurations=configurations)
 
 
 def test_every_node_has_a_console_script_with_its_main():
     scripts = _console_scripts()
     assert scripts['aerial-manip-sim'] == 'aerial_manip_ros.twin.cli:main'
     assert scripts['aerial-manip-bringup'] == 'aerial_manip_ros.nodes.bringup:main'
+    assert scripts['aerial-manip-urdf'] == 'aerial_manip_ros.nodes.urdf_tool:main'
     for node in NODE_CONFIG_CLASSES:
         assert scripts[node] == f'aerial_manip_ros.nodes.{node}_node:main'
     for target in scripts.values():
@@ -91,108 +221,325 @@ def test_every_node_has_a_console_script_with_its_main():
         assert callable(getattr(importlib.import_module(module), function)), target
 
 
-@pytest.mark.parametrize('launch_file', sorted(LAUNCH_FILES))
-def test_launch_file_starts_each_node_from_its_console_script(launch_file):
-    param_file, expected_nodes = LAUNCH_FILES[launch_file]
-    tree = _launch_tree(launch_file)
-    assert any(isinstance(n, ast.FunctionDef) and n.name == 'generate_launch_description'
-               for n in tree.body), 'no module-level generate_launch_description()'
+def test_setup_py_installs_the_rviz_config():
+    tree = ast.parse((ROOT / 'setup.py').read_text(), filename='setup.py')
+    installs = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Tuple) and len(node.elts) == 2 and isinstance(
+                node.elts[1], ast.Call):
+            installs[ast.unparse(node.elts[0])] = ast.unparse(node.elts[1])
+    assert installs["'share/' + package_name + '/config/rviz'"] == \
+        "sorted(glob('config/rviz/*.rviz'))"
+    assert (CONFIG / 'rviz' / 'aerial_manip.rviz').is_file()
+
+
+def test_rig_launch_declares_its_arguments_and_starts_each_node_from_its_console_script(
+        install, monkeypatch):
+    share = install() / 'share' / PACKAGE
+    entities = _describe('rig.launch.py', monkeypatch, share)
+    arguments = _arguments(entities)
+    assert set(arguments) == RIG_ARGUMENTS
+    assert arguments['params_file']['default_value'] == str(share / 'config' / 'rig.yaml')
+    assert arguments['namespace']['default_value'] == ''
+    assert arguments['mocap_pose_topic']['default_value'].startswith('/vrpn_mocap/')
+    assert arguments['on_controller_exit']['default_value'] == 'shutdown'
+    assert arguments['on_controller_exit']['choices'] == ['shutdown', 'respawn']
+    for name, default in BOOL_ARGUMENTS.items():
+        assert arguments[name]['default_value'] == default, name
+    assert all(a['description'] for a in arguments.values())
+    nodes = _nodes(entities)
+    assert set(nodes) == RIG_NODES
     scripts = _console_scripts()
-    calls = _node_calls(tree)
-    names = [_literal(call, 'name') for call in calls]
-    assert len(names) == len(set(names)), f'a node is started twice: {names}'
-    assert set(names) == expected_nodes
-    for call in calls:
-        name = _literal(call, 'name')
-        assert _literal(call, 'package') == PACKAGE, name
-        executable = _literal(call, 'executable')
-        assert executable == name, f'{name}: executable {executable!r}'
-        assert executable in scripts, f'{name}: {executable!r} is not a console script'
-        for key in ('namespace', 'parameters'):
-            assert key in call, f'{name}: no {key}='
-        namespace = call['namespace']
-        assert isinstance(namespace, ast.Name), f'{name}: namespace= must be the argument'
+    for name, node in nodes.items():
+        assert (node['package'], node['executable']) == (PACKAGE, name)
+        assert name in scripts
+        assert _config(node['namespace']) == 'namespace', name
+        params_file, overrides = node['parameters']
+        assert _config(params_file) == 'params_file', name
+        assert _typed(overrides.pop('use_sim_time'), bool) == 'use_sim_time', name
+        if name in ('arm_controller', 'uav_controller'):
+            assert _typed(overrides.pop('autostart'), bool) == 'autostart', name
+        assert overrides == {}, name
+    remapped = {name: node.get('remappings') for name, node in nodes.items()
+                if node.get('remappings')}
+    (remap,) = remapped['mocap']
+    assert remap[0] == 'mocap/pose' and _config(remap[1]) == 'mocap_pose_topic'
+    assert set(remapped) == {'mocap'}
 
 
+def test_rig_launch_shuts_down_loudly_or_respawns_when_a_controller_exits(install,
+                                                                          monkeypatch):
+    entities = _describe('rig.launch.py', monkeypatch, install() / 'share' / PACKAGE)
+    nodes = _nodes(entities)
+    for name in ('arm_controller', 'uav_controller'):
+        node = nodes[name]
+        respawn = node['respawn']
+        assert respawn.kind == 'EqualsSubstitution', name
+        assert _config(respawn.args[0]) == 'on_controller_exit' and respawn.args[1] == 'respawn'
+        assert node['respawn_delay'] > 0
+        on_exit = node['on_exit']
+        event = types.SimpleNamespace(returncode=3)
+        actions = on_exit(event, _context(on_controller_exit='shutdown'))
+        (shutdown,) = _of(actions, 'Shutdown')
+        (log,) = _of(actions, 'LogInfo')
+        reason = shutdown.kwargs['reason']
+        assert name in reason and 'code 3' in reason, reason
+        assert reason in log.kwargs['msg']
+        (log,) = on_exit(event, _context(on_controller_exit='respawn'))
+        assert log.kind == 'LogInfo' and name in log.kwargs['msg'] and 'respawn' in \
+            log.kwargs['msg']
+        stopping = _context(on_controller_exit='shutdown')
+        stopping.is_shutdown = True  # Ctrl-C: every node exits, no second reason
+        assert not on_exit(event, stopping)
+    for name in RIG_NODES - {'arm_controller', 'uav_controller'}:
+        assert 'on_exit' not in nodes[name] and 'respawn' not in nodes[name], name
+
+
+def _opaque(entities: list, condition: str) -> _Recorded:
+    (action,) = [a for a in _of(entities, 'OpaqueFunction')
+                 if _config(a.kwargs['condition'].args[0]) == condition]
+    assert action.kwargs['condition'].kind == 'IfCondition'
+    return action
+
+
+def test_rig_launch_logs_one_line_without_robot_state_publisher_or_rviz2(install, monkeypatch):
+    entities = _describe('rig.launch.py', monkeypatch, install() / 'share' / PACKAGE)
+    for condition, package in (('robot_state_publisher', 'robot_state_publisher'),
+                               ('rviz', 'rviz2')):
+        action = _opaque(entities, condition)
+        context = _context(params_file=str(CONFIG / 'rig.yaml'), namespace='')
+        (log,) = action.kwargs['function'](context, *action.kwargs['args'])
+        assert log.kind == 'LogInfo' and f'{package} not installed' in log.kwargs['msg']
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('param_file', ['rig.yaml', 'twin.yaml'])
+def test_rig_launch_starts_robot_state_publisher_with_the_urdf_of_the_params_file(
+        install, monkeypatch, param_file):
+    from aerial_manip_ros.nodes.urdf_tool import urdf_from_params
+
+    share = install('robot_state_publisher') / 'share' / PACKAGE
+    entities = _describe('rig.launch.py', monkeypatch, share)
+    action = _opaque(entities, 'robot_state_publisher')
+    context = _context(params_file=str(share / 'config' / param_file), namespace='')
+    (node,) = action.kwargs['function'](context, *action.kwargs['args'])
+    assert node.kind == 'Node'
+    kwargs = node.kwargs
+    assert (kwargs['package'], kwargs['executable']) == ('robot_state_publisher',) * 2
+    assert _config(kwargs['namespace']) == 'namespace'
+    (params,) = kwargs['parameters']
+    description = params['robot_description']
+    assert description.kind == 'ParameterValue' and description.kwargs['value_type'] is str
+    (urdf,) = description.args
+    assert urdf == urdf_from_params([CONFIG / param_file])
+    assert ET.fromstring(urdf).tag == 'robot'
+    assert _typed(params['use_sim_time'], bool) == 'use_sim_time'
+
+
+def test_rig_launch_starts_rviz2_with_the_installed_config(install, monkeypatch):
+    share = install('rviz2') / 'share' / PACKAGE
+    entities = _describe('rig.launch.py', monkeypatch, share)
+    action = _opaque(entities, 'rviz')
+    (node,) = action.kwargs['function'](_context(namespace=''), *action.kwargs['args'])
+    kwargs = node.kwargs
+    assert (kwargs['package'], kwargs['executable']) == ('rviz2', 'rviz2')
+    assert _config(kwargs['namespace']) == 'namespace'
+    assert kwargs['arguments'] == ['-d', str(share / 'config' / 'rviz' / 'aerial_manip.rviz')]
+    (params,) = kwargs['parameters']
+    assert _typed(params['use_sim_time'], bool) == 'use_sim_time'
+
+
+def test_twin_launch_starts_the_twin_and_includes_rig_launch_forwarding_its_arguments(
+        install, monkeypatch):
+    share = install() / 'share' / PACKAGE
+    rig_arguments = _arguments(_describe('rig.launch.py', monkeypatch, share))
+    entities = _describe('twin.launch.py', monkeypatch, share)
+    arguments = _arguments(entities)
+    assert set(arguments) == RIG_ARGUMENTS - {'mocap_pose_topic'}
+    assert arguments['params_file']['default_value'] == str(share / 'config' / 'twin.yaml')
+    for name in set(arguments) - {'params_file'}:  # the same defaults as rig.launch.py's
+        assert arguments[name]['default_value'] == rig_arguments[name]['default_value'], name
+        assert arguments[name].get('choices') == rig_arguments[name].get('choices'), name
+    nodes = _nodes(entities)
+    assert set(nodes) == {'twin'}  # every other node comes from rig.launch.py, once
+    twin = nodes['twin']
+    assert (twin['package'], twin['executable']) == (PACKAGE, 'twin')
+    assert _config(twin['namespace']) == 'namespace'
+    params_file, overrides = twin['parameters']
+    assert _config(params_file) == 'params_file'
+    assert _typed(overrides['use_sim_time'], bool) == 'use_sim_time'
+    (include,) = _of(entities, 'IncludeLaunchDescription')
+    (source,) = include.args
+    assert source.kind == 'PythonLaunchDescriptionSource'
+    assert source.args == (str(share / 'launch' / 'rig.launch.py'),)
+    forwarded = dict(include.kwargs['launch_arguments'])
+    assert set(forwarded) == RIG_ARGUMENTS
+    assert forwarded.pop('mocap_pose_topic') == 'mocap/pose'  # the twin publishes it itself
+    assert {name: _config(value) for name, value in forwarded.items()} == {
+        name: name for name in forwarded}
+    assert entities.index(twin_node := _of(entities, 'Node')[0]) < entities.index(include), (
+        twin_node, 'the hardware stand-in starts first')
+
+
+def test_twin_launch_names_the_twins_mavlink_port():
+    text = (ROOT / 'launch' / 'twin.launch.py').read_text()
+    assert 'UDP 6550 (loopback' in text and 'UDP 14550' not in text
+
+
+# -- launch files with launch and launch_ros (a Jazzy environment) -----------------------------
+
+_STUB = """#!/bin/sh
+# a stand-in of a node: records its command line and parameters, runs until stopped or
+# exits with $STUB_EXIT_<executable> after 1 s
+name=$(basename "$0")
+echo "$name $*" >> "$STUB_DIR/commands"
+previous=""
+for a in "$@"; do
+  # the files launch_ros writes for the launch file's parameter dictionaries
+  case "$previous $a" in "--params-file "*/launch_params_*) cat "$a" >> "$STUB_DIR/$name.params";;
+  esac
+  previous="$a"
+done
+eval code=\\${STUB_EXIT_$name:-}
+if [ -n "$code" ]; then sleep 1; exit "$code"; fi
+exec sleep 60
+"""
+_RUN = """import sys
+import launch
+from launch.actions import IncludeLaunchDescription
+from launch.launch_description_sources import PythonLaunchDescriptionSource
+service = launch.LaunchService()
+service.include_launch_description(IncludeLaunchDescription(
+    PythonLaunchDescriptionSource(sys.argv[1]),
+    launch_arguments=[a.split(':=', 1) for a in sys.argv[2:]]))
+sys.exit(service.run())
+"""
+
+
+def _stub_executables(prefix: Path) -> None:
+    """The package's nodes, robot_state_publisher and rviz2 as :data:`_STUB` scripts."""
+    for package, names in ((PACKAGE, sorted(RIG_NODES | {'twin'})),
+                           ('robot_state_publisher', ['robot_state_publisher']),
+                           ('rviz2', ['rviz2'])):
+        lib = prefix / 'lib' / package
+        lib.mkdir(parents=True, exist_ok=True)
+        for name in names:
+            (lib / name).write_text(_STUB)
+            (lib / name).chmod(0o755)
+
+
+def _launch(prefix: Path, launch_file: str, stub_dir: Path, *arguments: str,
+            exits: dict[str, int] | None = None, stop_after_s: float | None = None,
+            timeout_s: float = 60.0) -> subprocess.CompletedProcess:
+    """Run the installed ``launch_file`` with launch's LaunchService in a process of its own
+    (stand-in nodes); SIGINT after ``stop_after_s`` if given."""
+    env = {**os.environ, 'STUB_DIR': str(stub_dir),
+           'PYTHONPATH': os.pathsep.join([str(ROOT), *filter(None, [
+               os.environ.get('PYTHONPATH')])])}
+    env.update({f'STUB_EXIT_{name}': str(code) for name, code in (exits or {}).items()})
+    proc = subprocess.Popen(
+        [sys.executable, '-c', _RUN, str(prefix / 'share' / PACKAGE / 'launch' / launch_file),
+         *arguments], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        if stop_after_s is not None:
+            time.sleep(stop_after_s)
+            proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=timeout_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, '')
+
+
+def _started(stub_dir: Path) -> dict[str, list[str]]:
+    """Executable -> its command lines, in order."""
+    started: dict[str, list[str]] = {}
+    for line in (stub_dir / 'commands').read_text().splitlines():
+        name, _, args = line.partition(' ')
+        started.setdefault(name, []).append(args)
+    return started
+
+
+def _params(stub_dir: Path, name: str) -> dict:
+    """The parameters of the launch file's dictionaries for ``name`` (launch_ros's generated
+    files; all their sections)."""
+    import yaml
+
+    merged: dict = {}
+    for document in yaml.safe_load_all((stub_dir / f'{name}.params').read_text()
+                                       .replace('\n/', '\n---\n/')):
+        for section in (document or {}).values():
+            merged.update(section['ros__parameters'])
+    return merged
+
+
+@NEEDS_LAUNCH
 @pytest.mark.parametrize('launch_file', sorted(LAUNCH_FILES))
-def test_launch_file_reads_its_installed_parameter_file(launch_file):
-    param_file, _ = LAUNCH_FILES[launch_file]
-    tree = _launch_tree(launch_file)
-    strings = [n.value for n in ast.walk(tree)
-               if isinstance(n, ast.Constant) and isinstance(n.value, str)]
-    yaml_files = {Path(s).name for s in strings if s.endswith('.yaml') and ' ' not in s}
-    assert yaml_files == {param_file}
-    for name in yaml_files:
-        assert (CONFIG / name).is_file(), f'config/{name} does not exist'
-    share_calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
-                   and getattr(n.func, 'id', None) == 'get_package_share_directory']
-    assert share_calls, 'the parameter file must come from the installed share directory'
-    assert all(ast.literal_eval(c.args[0]) == PACKAGE for c in share_calls)
-    assert 'config' in strings
-    # the namespace is a launch argument
-    arguments = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
-                 and getattr(n.func, 'id', None) == 'DeclareLaunchArgument']
-    assert 'namespace' in [ast.literal_eval(a.args[0]) for a in arguments]
+def test_launch_declares_every_argument_including_the_included_ones(install, launch_file):
+    from launch.launch_description_sources import PythonLaunchDescriptionSource
+
+    share = install() / 'share' / PACKAGE
+    source = PythonLaunchDescriptionSource(str(share / 'launch' / launch_file))
+    description = source.try_get_launch_description_without_context()
+    names = [a.name for a in description.get_launch_arguments()]
+    assert len(names) == len(set(names)) and set(names) == RIG_ARGUMENTS, names
 
 
-def _run_launch_file(launch_file: str, share: Path, monkeypatch) -> tuple[list, list]:
-    """Run generate_launch_description() against stand-ins of launch and launch_ros (with the
-    keyword arguments of their Jazzy signatures); the Node and DeclareLaunchArgument calls."""
-    import sys
-    import types
+@NEEDS_LAUNCH
+@pytest.mark.ros
+def test_twin_launch_runs_every_node_once_and_shuts_down_when_a_controller_exits(
+        install, tmp_path):
+    from aerial_manip_ros.nodes.urdf_tool import urdf_from_params
 
-    import ament_index_python.packages
-
-    nodes, arguments = [], []
-
-    def node(*, executable, package=None, name=None, namespace=None, exec_name=None,
-             parameters=None, remappings=None, ros_arguments=None, arguments=None,
-             output='log', **execute_process):
-        nodes.append(dict(executable=executable, package=package, name=name,
-                          namespace=namespace, parameters=parameters, remappings=remappings))
-
-    def declare(name, *, default_value=None, description=None, choices=None):
-        arguments.append((name, default_value))
-
-    modules = {
-        'launch': types.ModuleType('launch'),
-        'launch.actions': types.SimpleNamespace(DeclareLaunchArgument=declare),
-        'launch.launch_description': types.SimpleNamespace(LaunchDescription=list),
-        'launch.substitutions': types.SimpleNamespace(
-            LaunchConfiguration=lambda name, default=None: ('LaunchConfiguration', name)),
-        'launch_ros': types.ModuleType('launch_ros'),
-        'launch_ros.actions': types.SimpleNamespace(Node=node),
-    }
-    for module_name, module in modules.items():
-        monkeypatch.setitem(sys.modules, module_name, module)
-    monkeypatch.setattr(ament_index_python.packages, 'get_package_share_directory',
-                        lambda package: str(share) if package == PACKAGE else None)
-    path = ROOT / 'launch' / launch_file
-    namespace: dict = {'__name__': 'launch_file', '__file__': str(path)}
-    exec(compile(path.read_text(), str(path), 'exec'), namespace)
-    description = namespace['generate_launch_description']()
-    assert len(description) == len(nodes) + len(arguments)
-    return nodes, arguments
+    prefix = install('robot_state_publisher', 'rviz2')
+    _stub_executables(prefix)
+    stubs = tmp_path / 'stubs'
+    stubs.mkdir()
+    result = _launch(prefix, 'twin.launch.py', stubs, 'rviz:=true', 'namespace:=rig7',
+                     exits={'uav_controller': 3})
+    out = result.stdout
+    assert 'uav_controller exited with code 3: shutting down the launch' in out, out
+    started = _started(stubs)
+    assert set(started) == RIG_NODES | {'twin', 'robot_state_publisher', 'rviz2'}, out
+    assert all(len(lines) == 1 for lines in started.values()), started
+    params_file = str(prefix / 'share' / PACKAGE / 'config' / 'twin.yaml')
+    for name in RIG_NODES | {'twin'}:
+        (line,) = started[name]
+        assert f'--params-file {params_file} ' in line and '__ns:=/rig7' in line, line
+        params = _params(stubs, name)
+        assert params.pop('use_sim_time') is False, name
+        if name in ('arm_controller', 'uav_controller'):
+            assert params.pop('autostart') is True, name
+        assert params == {}, name
+    assert '-r mocap/pose:=mocap/pose' in started['mocap'][0]
+    assert _params(stubs, 'robot_state_publisher')['robot_description'] == urdf_from_params(
+        [CONFIG / 'twin.yaml'])
+    assert f"-d {prefix / 'share' / PACKAGE / 'config' / 'rviz' / 'aerial_manip.rviz'}" in \
+        started['rviz2'][0]
 
 
-@pytest.mark.parametrize('launch_file', sorted(LAUNCH_FILES))
-def test_launch_file_runs_and_passes_the_installed_parameter_file(launch_file, tmp_path,
-                                                                  monkeypatch):
-    param_file, expected_nodes = LAUNCH_FILES[launch_file]
-    share = tmp_path / 'share' / PACKAGE
-    nodes, arguments = _run_launch_file(launch_file, share, monkeypatch)
-    assert ('namespace', '') in arguments
-    assert {n['name'] for n in nodes} == expected_nodes
-    for n in nodes:
-        assert n['parameters'] == [str(share / 'config' / param_file)], n['name']
-        assert n['namespace'] == ('LaunchConfiguration', 'namespace'), n['name']
-    remapped = {n['name']: n['remappings'] for n in nodes if n['remappings']}
-    if launch_file == 'rig.launch.py':  # the MOCAP driver's topic, e.g. vrpn_mocap's
-        assert remapped == {'mocap': [('mocap/pose', ('LaunchConfiguration',
-                                                      'mocap_pose_topic'))]}
-        assert dict(arguments)['mocap_pose_topic'].startswith('/vrpn_mocap/')
-    else:  # the twin publishes mocap/pose itself
-        assert remapped == {}
+@NEEDS_LAUNCH
+def test_rig_launch_respawns_a_controller_and_logs_without_robot_state_publisher(install,
+                                                                                 tmp_path):
+    prefix = install()  # neither robot_state_publisher nor rviz2
+    _stub_executables(prefix)
+    stubs = tmp_path / 'stubs'
+    stubs.mkdir()
+    result = _launch(prefix, 'rig.launch.py', stubs, 'on_controller_exit:=respawn',
+                     'use_sim_time:=true', 'autostart:=false', 'rviz:=true',
+                     exits={'arm_controller': 4}, stop_after_s=5.0)
+    out = result.stdout
+    assert 'arm_controller exited with code 4: respawning' in out, out
+    assert 'shutting down the launch' not in out
+    assert out.count('robot_state_publisher not installed') == 1
+    assert out.count('rviz2 not installed') == 1
+    started = _started(stubs)
+    assert len(started['arm_controller']) >= 2, out  # 1 s alive + 2 s delay, stopped at 5 s
+    assert set(started) == RIG_NODES
+    params = _params(stubs, 'uav_controller')
+    assert (params['use_sim_time'], params['autostart']) == (True, False)
+    assert '/vrpn_mocap/' in started['mocap'][0]
 
 
 @pytest.mark.parametrize('param_file', sorted(PARAM_FILES))
