@@ -20,6 +20,11 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <!-- /tf (world → base_link from the mocap node) and the robot in RViz -->
+  <exec_depend>tf2_msgs</exec_depend>
+  <exec_depend>robot_state_publisher</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <!-- launch/*.launch.py (`ros2 launch aerial_manip_ros twin.launch.py`) -->

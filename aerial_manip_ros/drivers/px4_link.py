@@ -53,6 +53,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -173,6 +174,15 @@ class Px4LinkConfig:
 
 class Px4LinkError(RuntimeError):
     """The link cannot do what was asked; the message says why."""
+
+
+class Px4OpenError(Px4LinkError):
+    """The connection ``url`` cannot be opened; ``detail`` says why (e.g. "no such device")."""
+
+    def __init__(self, url: str, detail: str) -> None:
+        self.url = url
+        self.detail = detail
+        super().__init__(f"{url!r}: {detail}")
 
 
 class Px4CommandError(Px4LinkError):
@@ -345,7 +355,8 @@ class Px4Link:
     # --- life cycle --------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Open the connection (and signing) and start the threads; raises Px4LinkError."""
+        """Open the connection (and signing) and start the threads; raises Px4LinkError
+        (Px4OpenError when the connection cannot be opened: a missing serial device, …)."""
         if self._started:
             raise Px4LinkError("link already started (a stopped link cannot be restarted)")
         self._started = True
@@ -377,6 +388,8 @@ class Px4Link:
             except SigningKeyError as err:
                 raise Px4LinkError(str(err)) from None
         endpoint = parse_url(cfg.url)
+        if endpoint.kind == "serial" and not os.path.exists(endpoint.device):
+            raise Px4OpenError(cfg.url, "no such device")  # unplugged, or another name
         try:
             if endpoint.kind == "serial":
                 # mavserial directly: mavlink_connection takes a device name with a ':' for UDP.
@@ -389,7 +402,7 @@ class Px4Link:
                                                   source_system=cfg.source_system,
                                                   source_component=cfg.source_component)
         except Exception as err:
-            raise Px4LinkError(f"cannot open {cfg.url!r}: {err}") from err
+            raise Px4OpenError(cfg.url, f"cannot open: {err}") from err
         if conn.WIRE_PROTOCOL_VERSION != "2.0":
             conn.close()
             raise Px4LinkError(f"pymavlink opened {cfg.url!r} as MAVLink "

@@ -15,7 +15,11 @@ Limit (38), Bus Watchdog (98) = 0 (clears a trip) then its value, Goal Current (
 switch has set it to Current Limit), each read back. A first sync read seeds the positions (the
 multi-turn count restarts within one turn at power-on: the zero's turn nearest the reading is
 taken, so each joint must be within ±π of its zero) and checks the safety limits. The fast sync
-read is probed if configured. Torque Enable = 1 on every servo comes last, read back.
+read is probed if configured. Torque Enable = 1 on every servo comes last, read back —
+or, with ``open(torque=False)``, later: :meth:`Xm430Bus.enable_torque` reads the joints again
+(they may have moved while limp), checks the safety limits and enables the torque;
+:meth:`Xm430Bus.disable_torque` turns it off again with the port left open (a managed node's
+configure, activate and deactivate).
 
 A cycle (:meth:`Xm430Bus.cycle`): one sync read (0x82) or fast sync read (0x8A) of Present
 Current, Velocity and Position (126–135) of every servo, then one sync write (0x83) of Goal
@@ -320,10 +324,12 @@ class Xm430Bus:
 
     # --- life cycle --------------------------------------------------------------------------
 
-    def open(self) -> None:
+    def open(self, torque: bool = True) -> None:
         """Open the port and run the start-up sequence (module docstring); raises
         Xm430BusError, after a best-effort shutdown, when any step fails. The torque is on when
-        it returns: the first :meth:`cycle` is due within ``bus_watchdog_ms``."""
+        it returns: the first :meth:`cycle` is due within ``bus_watchdog_ms``. With ``torque``
+        False every servo is checked and configured but left with its torque off, until
+        :meth:`enable_torque`."""
         if self._port is not None:
             raise Xm430BusError("bus already opened (a closed bus cannot be reopened)")
         cfg = self.config
@@ -342,15 +348,69 @@ class Xm430Bus:
                                            GOAL_CURRENT.size)
         self._sdk_fast = "fast_option" in inspect.signature(self._ph.syncReadTx).parameters
         try:
-            self._start_up()
+            self._start_up(torque)
         except BaseException as err:
             self._last_error = str(err)
             self.close()
             raise
         self._open = True
-        self._log.info("XM430 bus on %s at %d bit/s: %s, %s", cfg.port, cfg.baud,
+        self._log.info("XM430 bus on %s at %d bit/s: %s, %s%s", cfg.port, cfg.baud,
                        ", ".join(j.label for j in self._joints),
-                       "fast sync read" if self._fast else "sync read")
+                       "fast sync read" if self._fast else "sync read",
+                       "" if torque else ", torque off")
+
+    def enable_torque(self) -> None:
+        """Torque Enable = 1 on every servo, read back, after a fresh read of every joint
+        within its safety limits (a joint may have moved while its torque was off; the sync
+        read tried ``max_consecutive_failures`` times, at least 3, while a servo does not
+        answer). Raises Xm430BusError, with Goal Current 0 and the torque off again on every
+        servo (best effort) and the bus still open, when a step fails. The first :meth:`cycle`
+        is then due within ``bus_watchdog_ms``."""
+        self._require_running("enable_torque")
+        try:
+            try:
+                # as many tries as the cycle tolerates missed replies in a row: a stalled
+                # servo (or emulator) is no fault until then
+                for attempt in range(max(_ATTEMPTS, self.config.max_consecutive_failures)):
+                    if attempt:
+                        self._drain()
+                    replies = self._read_feedback(self._joints, fast=False)
+                    if not replies.missing:
+                        break
+                now = time.monotonic()
+                for j in self._joints:
+                    data = replies.data.get(j.id)
+                    if data is None:
+                        raise Xm430BusError(
+                            f"{j.label}: no valid reply to the sync read of Present Current/"
+                            f"Velocity/Position before Torque Enable: "
+                            f"{replies.missing.get(j.id)}", servo_id=j.id)
+                    self._update(j, data, now)
+                    lo, hi = j.cfg.limits_rad
+                    if not lo <= j.eta_rad <= hi:
+                        raise Xm430BusError(
+                            f"{j.label}: η = {j.eta_rad:.3f} rad, outside the safety limits "
+                            f"[{lo}, {hi}] rad: torque left off", servo_id=j.id)
+                for j in self._joints:
+                    self._enable(j)
+            except OSError as err:  # serial.SerialException included
+                raise Xm430BusError(f"I/O error on {self.config.port}: {err}") from err
+        except Xm430BusError as err:
+            self._last_error = str(err)
+            self._stop_servos()
+            raise
+        self._log.info("XM430 bus on %s: torque on", self.config.port)
+
+    def disable_torque(self) -> None:
+        """Goal Current 0, then Torque Enable 0, on every servo (each step attempted, failures
+        logged); the port stays open. Raises Xm430BusError naming the servos whose Torque
+        Enable = 0 was not acknowledged."""
+        self._require_running("disable_torque")
+        self._stop_servos()
+        on = [j.label for j in self._joints if j.torque_enabled]
+        if on:
+            raise Xm430BusError(f"torque off not acknowledged by {', '.join(on)}")
+        self._log.info("XM430 bus on %s: torque off", self.config.port)
 
     def close(self) -> None:
         """Goal Current 0, then Torque Enable 0, on every servo, then close the port; each step
@@ -399,7 +459,7 @@ class Xm430Bus:
 
     # --- start-up ----------------------------------------------------------------------------
 
-    def _start_up(self) -> None:
+    def _start_up(self, torque: bool) -> None:
         for j in self._joints:
             self._identify(j)
         for j in self._joints:
@@ -417,8 +477,9 @@ class Xm430Bus:
             self._configure(j)
         self._seed(self._joints)
         self._fast = self.config.use_fast_sync_read and self._probe_fast()
-        for j in self._joints:
-            self._enable(j)
+        if torque:
+            for j in self._joints:
+                self._enable(j)
         self._next_poll_s = time.monotonic() + 1.0 / self.config.error_poll_hz
 
     def _identify(self, j: _Joint) -> None:
@@ -919,13 +980,19 @@ def _frozen(values: Sequence[float]) -> np.ndarray:
 class Xm430RunnerState:
     """The runner's counters and the bus state of its last cycle."""
 
-    running: bool
+    running: bool  # the bus open in its thread, cycling or idle with the torque off
     cycles: int
     late_ticks: int  # periods skipped because a cycle ran late
     max_cycle_s: float  # longest cycle() so far
     command_timeouts: int  # times the torque command went stale and zero torque was sent
     last_error: BaseException | None
     bus: Xm430BusState | None
+    cycling: bool = False  # torque on, the cycle running (between activate() and deactivate())
+
+
+# phases of the bus thread
+_OPENING, _IDLE, _ACTIVATING, _CYCLING, _DEACTIVATING, _CLOSED = (
+    "opening", "idle", "activating", "cycling", "deactivating", "closed")
 
 
 class Xm430BusRunner:
@@ -935,7 +1002,12 @@ class Xm430BusRunner:
     ``control(reading)`` returns inside each cycle (read, control, write in one period) — calls
     ``on_cycle(reading)`` after each cycle, and on any exit of the loop — stop(),
     an Xm430BusError, KeyboardInterrupt or SystemExit raised in the thread, or interpreter exit
-    — closes the bus (Goal Current 0, Torque Enable 0, port closed)."""
+    — closes the bus (Goal Current 0, Torque Enable 0, port closed).
+
+    :meth:`start` does it all at once. A managed node takes the steps one by one: :meth:`open`
+    (the bus started up with the torque off; the thread waits), :meth:`activate` (torque on,
+    cycling), :meth:`deactivate` (cycle stopped, torque off, the bus still open; activate again
+    or stop), :meth:`stop` (from any of them). Every bus access stays in the one thread."""
 
     def __init__(self, bus: Xm430Bus, rate_hz: float = 100.0, *,
                  command_timeout_s: float | None = 0.1,
@@ -952,9 +1024,12 @@ class Xm430BusRunner:
         self._log = logger if logger is not None else logging.getLogger(__name__)
         self._n = len(bus.names)
         self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)  # a phase change, a request, stop()
         self._stop = threading.Event()
-        self._opened = threading.Event()
         self._thread: threading.Thread | None = None
+        self._phase = _OPENING
+        self._want_cycling = False
+        self._request_error: Xm430BusError | None = None  # of the last activate()
         self._tau = np.zeros(self._n)
         self._tau_stamp_s: float | None = None
         self._timed_out = False
@@ -966,8 +1041,22 @@ class Xm430BusRunner:
         self._command_timeouts = 0
         self._error: BaseException | None = None
 
+    # --- life cycle (caller's thread) ---------------------------------------------------------
+
     def start(self, timeout_s: float = _START_TIMEOUT_S) -> None:
-        """Start the thread and wait for the bus start-up; raises its Xm430BusError."""
+        """:meth:`open`, then :meth:`activate`: the bus cycling under torque; raises the
+        Xm430BusError of either (the runner stopped)."""
+        self.open(timeout_s)
+        try:
+            self.activate(timeout_s)
+        except Xm430BusError:
+            self.stop()
+            raise
+
+    def open(self, timeout_s: float = _START_TIMEOUT_S) -> None:
+        """Start the thread and wait for the bus start-up with the torque off; raises its
+        Xm430BusError (the runner stopped). The thread then waits for :meth:`activate` or
+        :meth:`stop`."""
         if self._thread is not None:
             raise Xm430BusError("runner already started (a stopped runner cannot be restarted)")
         if self.bus.is_open:
@@ -976,7 +1065,9 @@ class Xm430BusRunner:
         self._thread = threading.Thread(target=self._run, name="xm430_bus", daemon=True)
         self._thread.start()
         atexit.register(self.stop)
-        if not self._opened.wait(timeout_s):
+        with self._changed:
+            opened = self._changed.wait_for(lambda: self._phase != _OPENING, timeout_s)
+        if not opened:
             self.stop()
             raise Xm430BusError(f"bus start-up not finished within {timeout_s} s")
         if self._error is not None:
@@ -985,9 +1076,52 @@ class Xm430BusRunner:
                 raise self._error
             raise Xm430BusError(f"bus start-up failed: {self._error!r}") from self._error
 
+    def activate(self, timeout_s: float = _START_TIMEOUT_S) -> None:
+        """Torque on (after a fresh read within the safety limits), then the cycle running;
+        raises Xm430BusError when that fails — the torque off again, the bus still open — or
+        the bus is not open."""
+        with self._changed:
+            if self._phase == _CYCLING:
+                return
+            if self._phase != _IDLE or self._stop.is_set():
+                raise Xm430BusError(f"activate: the bus is {self._phase}"
+                                    + (f" after: {self._error}" if self._error else ""))
+            self._want_cycling, self._request_error = True, None
+            self._tau, self._tau_stamp_s = np.zeros(self._n), None  # no command from before
+            self._changed.notify_all()
+            done = self._changed.wait_for(
+                lambda: self._phase == _CYCLING or self._request_error is not None
+                or self._phase == _CLOSED, timeout_s)
+            if self._request_error is not None:
+                raise self._request_error
+            if self._phase == _CLOSED:
+                raise Xm430BusError(f"activate: the bus stopped after: {self._error!r}")
+        if not done:
+            self.stop()
+            raise Xm430BusError(f"torque on not finished within {timeout_s} s: bus stopped")
+
+    def deactivate(self, timeout_s: float = _STOP_TIMEOUT_S) -> None:
+        """The cycle stopped, then Goal Current 0 and Torque Enable 0 on every servo; the bus
+        stays open for :meth:`activate` or :meth:`stop`. Nothing to do unless cycling. Raises
+        Xm430BusError when a servo did not acknowledge its torque off: the thread then closes
+        the bus (trying once more) and ends."""
+        with self._changed:
+            self._want_cycling, self._request_error = False, None
+            self._changed.notify_all()
+            done = self._changed.wait_for(lambda: self._phase in (_IDLE, _CLOSED, _OPENING),
+                                          timeout_s)
+            error = self._request_error
+        if not done:
+            self.stop()
+            raise Xm430BusError(f"torque off not finished within {timeout_s} s: bus stopped")
+        if error is not None:
+            raise error
+
     def stop(self, timeout_s: float = _STOP_TIMEOUT_S) -> None:
-        """Stop the loop, which closes the bus; idempotent."""
+        """Stop the loop, which closes the bus; idempotent, from any phase."""
         self._stop.set()
+        with self._changed:
+            self._changed.notify_all()
         atexit.unregister(self.stop)
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
@@ -1004,10 +1138,15 @@ class Xm430BusRunner:
 
     @property
     def running(self) -> bool:
-        """The loop is cycling."""
+        """The bus is open in the thread (cycling, or idle with the torque off)."""
         thread = self._thread
-        return thread is not None and thread.is_alive() and self._opened.is_set() \
-            and self._error is None and not self._stop.is_set()
+        return thread is not None and thread.is_alive() and self._error is None \
+            and self._phase not in (_OPENING, _CLOSED) and not self._stop.is_set()
+
+    @property
+    def cycling(self) -> bool:
+        """Torque on and the cycle running."""
+        return self.running and self._phase == _CYCLING
 
     @property
     def last_error(self) -> BaseException | None:
@@ -1029,11 +1168,14 @@ class Xm430BusRunner:
             return self._latest
 
     def state(self) -> Xm430RunnerState:
+        running, cycling = self.running, self.cycling
         with self._lock:
             return Xm430RunnerState(
-                running=self.running, cycles=self._cycles, late_ticks=self._late_ticks,
+                running=running, cycles=self._cycles, late_ticks=self._late_ticks,
                 max_cycle_s=self._max_cycle_s, command_timeouts=self._command_timeouts,
-                last_error=self._error, bus=self._bus_state)
+                last_error=self._error, bus=self._bus_state, cycling=cycling)
+
+    # --- the bus thread -----------------------------------------------------------------------
 
     def _command(self, now: float) -> np.ndarray:
         with self._lock:
@@ -1048,38 +1190,51 @@ class Xm430BusRunner:
             self._timed_out = False
             return tau
 
+    def _set_phase(self, phase: str) -> None:
+        with self._changed:
+            self._phase = phase
+            self._changed.notify_all()
+
     def _run(self) -> None:
         bus = self.bus
         try:
-            bus.open()
+            bus.open(torque=False)
         except BaseException as err:  # open() has shut the bus down already
             self._error = err
-            self._opened.set()
+            self._set_phase(_CLOSED)
             return
-        self._opened.set()
+        with self._lock:
+            self._bus_state = bus.state()
+        self._set_phase(_IDLE)
         try:
-            period = 1.0 / self.rate_hz
-            deadline = time.monotonic()
-            while not self._stop.is_set():
-                t0 = time.monotonic()
-                reading = bus.cycle(self._control if self._control is not None
-                                    else self._command(t0))
-                elapsed = time.monotonic() - t0
-                if self._on_cycle is not None:
-                    try:
-                        self._on_cycle(reading)
-                    except Exception as err:  # a consumer's bug must not stop the bus
-                        self._log.error("XM430 on_cycle callback failed: %r", err)
-                state = bus.state()
-                deadline, skipped = next_deadline(deadline, period, time.monotonic())
+            while True:
+                with self._changed:
+                    self._changed.wait_for(lambda: self._stop.is_set() or self._want_cycling)
+                    if self._stop.is_set():
+                        break
+                    self._phase = _ACTIVATING
+                try:
+                    bus.enable_torque()
+                except Xm430BusError as err:  # the torque is off again; the bus stays open
+                    with self._changed:
+                        self._want_cycling, self._request_error = False, err
+                        self._phase = _IDLE
+                        self._bus_state = bus.state()
+                        self._changed.notify_all()
+                    continue
+                self._set_phase(_CYCLING)
+                self._cycle_until_deactivated()
+                if self._stop.is_set():
+                    break  # close() below turns the torque off
+                self._set_phase(_DEACTIVATING)
+                try:
+                    bus.disable_torque()
+                except Xm430BusError as err:  # unacknowledged: close() below tries again
+                    self._request_error = err
+                    raise
                 with self._lock:
-                    self._latest, self._bus_state = reading, state
-                    self._cycles += 1
-                    self._late_ticks += skipped
-                    self._max_cycle_s = max(self._max_cycle_s, elapsed)
-                delay = deadline - time.monotonic()
-                if delay > 0.0:
-                    self._stop.wait(delay)
+                    self._bus_state = bus.state()
+                self._set_phase(_IDLE)
         except BaseException as err:  # KeyboardInterrupt and SystemExit too: shut down safely
             self._error = err
             if not isinstance(err, Xm430BusError):
@@ -1089,5 +1244,33 @@ class Xm430BusRunner:
                 bus.close()
             except BaseException as err:
                 self._log.error("XM430 bus shutdown failed: %r", err)
-            with self._lock:
+            with self._changed:
                 self._bus_state = bus.state()
+                self._phase = _CLOSED
+                self._changed.notify_all()
+
+    def _cycle_until_deactivated(self) -> None:
+        """The cycles on absolute deadlines, until stop() or deactivate()."""
+        bus = self.bus
+        period = 1.0 / self.rate_hz
+        deadline = time.monotonic()
+        while not self._stop.is_set() and self._want_cycling:
+            t0 = time.monotonic()
+            reading = bus.cycle(self._control if self._control is not None
+                                else self._command(t0))
+            elapsed = time.monotonic() - t0
+            if self._on_cycle is not None:
+                try:
+                    self._on_cycle(reading)
+                except Exception as err:  # a consumer's bug must not stop the bus
+                    self._log.error("XM430 on_cycle callback failed: %r", err)
+            state = bus.state()
+            deadline, skipped = next_deadline(deadline, period, time.monotonic())
+            with self._lock:
+                self._latest, self._bus_state = reading, state
+                self._cycles += 1
+                self._late_ticks += skipped
+                self._max_cycle_s = max(self._max_cycle_s, elapsed)
+            delay = deadline - time.monotonic()
+            if delay > 0.0:
+                self._stop.wait(delay)

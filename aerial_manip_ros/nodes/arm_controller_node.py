@@ -11,6 +11,20 @@ had when the reference went missing (zero rates). In a cycle where a joint gave 
 (the driver retried once) the last torque is sent again and the adaptive laws do not step. A
 bus failure turns the torque off (the driver's safe shutdown) and is reported in
 ``diagnostics``; the node keeps running.
+
+A managed (lifecycle) node, as ros2_control's dynamixel_hardware_interface: the constructor
+declares the parameters, ``joint_states`` and ``reference/arm``; **configure** waits up to
+``port_wait_s`` for ``bus.port``, opens the bus and checks every servo (PING, model, firmware,
+hardware errors, registers, a first read within the safety limits) with the torque OFF;
+**activate** turns the torque on and starts the cycle (``joint_states`` flowing);
+**deactivate** stops the cycle and turns the torque off, the bus staying open; **cleanup**
+closes the bus; **shutdown** (and :meth:`close`, on Ctrl-C/SIGTERM) does the safe shutdown
+from any state. With ``autostart`` (default) the process configures and activates at
+start-up. The ``bus`` status of the diagnostics is never OK while the torque is off.
+
+Time: the node clock throughout (ROS time; /clock with use_sim_time): the reference's age, and
+the ``joint_states`` stamp (the read's instant on the driver's monotonic clock, put on the node
+clock).
 """
 
 from __future__ import annotations
@@ -21,7 +35,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -42,8 +55,11 @@ from .common import (
     SENSOR_PUB_QOS,
     WARN,
     Diagnostics,
-    NodeStartupError,
+    HardwareNode,
     RateMeter,
+    TransitionRefused,
+    monotonic_to_ros_s,
+    ros_now_s,
     run_node,
     status,
 )
@@ -53,6 +69,10 @@ from .ros_params import ParamBinding
 
 @dataclass(frozen=True)
 class ArmControllerNodeConfig:
+    autostart: bool = param(True, read_only=True, description=(
+        "at start-up configure (bus opened, servos checked, torque off) and activate (torque "
+        "on, cycling); false: the node waits unconfigured for `ros2 lifecycle set "
+        "arm_controller configure`, then `activate`"))
     rate_hz: float = param(100.0, units="Hz", min=10.0, max=500.0, read_only=True,
                            description="bus cycle and arm loop rate")
     reference_timeout_s: float = param(0.1, units="s", positive=True, max=2.0,
@@ -72,9 +92,10 @@ class ArmControllerNodeConfig:
                     f"expected {n} elements, one per joint of bus.joints")
 
 
-class ArmControllerNode(Node):
+class ArmControllerNode(HardwareNode):
     def __init__(self, **node_options) -> None:
-        """``node_options``: rclpy Node keyword arguments (namespace, …)."""
+        """``node_options``: rclpy Node keyword arguments (namespace, …). Nothing of the bus
+        yet: see :meth:`configure_hardware`."""
         super().__init__("arm_controller", **node_options)
         self.params = ParamBinding(self, ArmControllerNodeConfig,
                                    live=("controller", "reference_timeout_s"),
@@ -83,6 +104,7 @@ class ArmControllerNode(Node):
         cfg: ArmControllerNodeConfig = self.params.config
         self.names = tuple(j.name for j in cfg.bus.joints)
         self.controller = ArmController(cfg.controller)
+        self.runner: Xm430BusRunner | None = None
         self._lock = threading.Lock()
         self._ref: JointReference | None = None
         self._hold: np.ndarray | None = None
@@ -93,28 +115,74 @@ class ArmControllerNode(Node):
         self._pub = self.create_publisher(JointState, "joint_states", SENSOR_PUB_QOS)
         self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
                                  COMMAND_QOS, raw=True)
+        Diagnostics(self, self._diagnostics)
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    def configure_hardware(self) -> None:
+        """Wait for the port, open the bus and check every servo, the torque left off (retried
+        ``startup_attempts`` times, 1 s apart); the adaptive estimates start afresh."""
+        cfg: ArmControllerNodeConfig = self.params.config
         self._wait_for_port(cfg.bus.port, cfg.port_wait_s)
         for attempt in range(1, cfg.startup_attempts + 1):
-            self.runner = Xm430BusRunner(Xm430Bus(cfg.bus), cfg.rate_hz, command_timeout_s=None,
-                                         control=self._control, on_cycle=self._publish)
+            runner = Xm430BusRunner(Xm430Bus(cfg.bus), cfg.rate_hz, command_timeout_s=None,
+                                    control=self._control, on_cycle=self._publish)
+            self.runner = runner  # from now on: a stop signal meanwhile, and close() stops it
             try:
-                self.runner.start()
+                runner.open()
                 break
             except Xm430BusError as err:
+                self.runner = None  # open() has stopped it
                 if attempt == cfg.startup_attempts:
-                    raise NodeStartupError(f"arm bus start-up failed {attempt} times, last: "
-                                           f"{err}") from None
+                    raise TransitionRefused(f"arm bus start-up failed {attempt} times, last: "
+                                            f"{err}") from None
                 self.get_logger().warning(f"arm bus start-up failed ({err}): again in 1 s")
                 time.sleep(1.0)
-        Diagnostics(self, self._diagnostics)
+        with self._lock:
+            self.controller = ArmController(self.params.config.controller)
+
+    def activate_hardware(self) -> None:
+        """Torque on (after a fresh read within the safety limits) and the cycle running; the
+        arm holds where it is until a fresh reference arrives."""
+        with self._lock:
+            self._hold, self._holding_since = None, None
+            self._tau = np.zeros(len(self.names))
+        try:
+            self._require_runner().activate()
+        except Xm430BusError as err:
+            raise TransitionRefused(f"torque on refused: {err}") from None
+
+    def deactivate_hardware(self) -> None:
+        """The cycle stopped, Goal Current 0 and the torque off; the bus stays open."""
+        try:
+            self._require_runner().deactivate()
+        except Xm430BusError as err:
+            raise TransitionRefused(f"torque off not confirmed: {err}") from None
+
+    def cleanup_hardware(self) -> None:
+        """The bus closed (torque off, if it was not)."""
+        self.shutdown_hardware()
+
+    def shutdown_hardware(self) -> None:
+        """Goal Current 0, torque off, port closed, from any state; idempotent."""
+        runner, self.runner = self.runner, None
+        if runner is not None:
+            runner.stop()
+
+    def _require_runner(self) -> Xm430BusRunner:
+        if self.runner is None:
+            raise TransitionRefused("the bus is not open (configure first)")
+        return self.runner
 
     @staticmethod
     def _wait_for_port(port: str, wait_s: float) -> None:
         deadline = time.monotonic() + wait_s
         while not os.path.exists(port):
             if time.monotonic() > deadline:
-                raise NodeStartupError(f"bus.port {port!r} does not exist (waited {wait_s} s)")
+                raise TransitionRefused(f"bus.port {port!r} does not exist (waited {wait_s} s)")
             time.sleep(0.05)
+
+    # -- the cycle -----------------------------------------------------------------------------
 
     def _reconfigure(self, cfg: ArmControllerNodeConfig) -> None:
         with self._lock:
@@ -133,7 +201,7 @@ class ArmControllerNode(Node):
     def _control(self, reading: JointReading) -> np.ndarray:
         """(bus thread) τ_η for this cycle; the last one again while a joint is stale (no
         adaptation on old encoder values)."""
-        now = time.time()  # ROS time: the system clock
+        now = ros_now_s(self)  # the reference's stamp is on the node clock
         with self._lock:
             if any(reading.stale):
                 self._stale_cycles += 1
@@ -158,30 +226,46 @@ class ArmControllerNode(Node):
         return tau
 
     def _publish(self, reading: JointReading) -> None:
-        """(bus thread) joint_states of this cycle, stamped at the read."""
-        stamp = time.time() - (time.monotonic() - reading.stamp_s)
+        """(bus thread) joint_states of this cycle, stamped at the read (on the node clock)."""
+        stamp = monotonic_to_ros_s(self, reading.stamp_s)
         self._pub.publish(encode_joint_state(stamp, self.names, reading.eta_rad,
                                              reading.eta_dot_rad_s, reading.tau_est_Nm))
         self._rate.tick()
 
+    # -- diagnostics ---------------------------------------------------------------------------
+
     def _diagnostics(self):
-        state = self.runner.state()
-        values = {"rate_hz": self._rate.rate_hz(), "cycles": state.cycles,
-                  "stale_cycles": self._stale_cycles,
+        """``bus`` (hardware_id: the port): WARN unless active with the torque on everywhere,
+        ERROR once the bus stopped; ``reference`` while active."""
+        port = self.params.config.bus.port
+        lifecycle = self.lifecycle_state
+        runner = self.runner
+        if runner is None:
+            return [status("bus", WARN, f"{lifecycle}: bus closed, torque off",
+                           hardware_id=port, lifecycle=lifecycle)]
+        state = runner.state()
+        values = {"lifecycle": lifecycle, "rate_hz": self._rate.rate_hz(),
+                  "cycles": state.cycles, "stale_cycles": self._stale_cycles,
                   "late_ticks": state.late_ticks, "max_cycle_ms": 1e3 * state.max_cycle_s}
-        if state.last_error is not None or not state.running:
-            return [status("bus", ERROR, f"bus stopped: {state.last_error}", **values)]
         bus = state.bus
+        torque = bus.torque_enabled if bus is not None else ()
         if bus is not None:
-            values.update(failures=str(list(bus.failures)))
+            values.update(failures=str(list(bus.failures)), torque_enabled=str(list(torque)))
+        if state.last_error is not None or not state.running:
+            return [status("bus", ERROR, f"bus stopped: {state.last_error}", hardware_id=port,
+                           **values)]
+        if not state.cycling:
+            return [status("bus", WARN, f"{lifecycle}: torque off", hardware_id=port,
+                           **values)]
+        off = [name for name, on in zip(self.names, torque, strict=False) if not on]
+        bus_status = (status("bus", WARN, f"cycling, torque off on {', '.join(off)}",
+                             hardware_id=port, **values) if off or not torque
+                      else status("bus", OK, "cycling", hardware_id=port, **values))
         with self._lock:
             holding = self._hold is not None
-        return [status("bus", OK, "cycling", **values),
+        return [bus_status,
                 status("reference", WARN if holding else OK,
                        "holding position (no fresh reference)" if holding else "tracking")]
-
-    def close(self) -> None:
-        self.runner.stop()
 
 
 def main(args=None) -> int:

@@ -80,7 +80,8 @@ class Monitor(Node):
         # statuses are named "<node's fully qualified name without the />: <status>": this
         # graph's are those of the nodes in this namespace
         self._prefix = self.get_namespace().strip("/")
-        self.clients_ = {name: self.create_client(Trigger, name)
+        # the UAV controller's services are under it: <ns>/uav_controller/arm, …
+        self.clients_ = {name: self.create_client(Trigger, f"uav_controller/{name}")
                          for name in ("arm", "start_mission", "land", "kill")}
         self.mocap_switch = self.create_client(SetBool, "twin/mocap_enabled")
 

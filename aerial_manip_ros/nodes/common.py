@@ -14,6 +14,7 @@ does not deliver here) or, beside a main thread that does other work, by :class:
 
 from __future__ import annotations
 
+import atexit
 import collections
 import logging
 import signal
@@ -32,6 +33,7 @@ from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.rcutils_logger import RcutilsLogger
+from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.qos import (
@@ -103,9 +105,17 @@ def ros_now_s(node: Node) -> float:
     return node.get_clock().now().nanoseconds * 1e-9
 
 
-def ros_to_monotonic_s(t_ros_s: float) -> float:
-    """A ROS (system clock) time on the ``time.monotonic()`` clock the drivers use."""
-    return t_ros_s - (time.time() - time.monotonic())
+def ros_to_monotonic_s(node: Node, t_ros_s: float) -> float:
+    """A time on ``node``'s clock (ROS time: the system clock, or /clock with use_sim_time) on
+    the ``time.monotonic()`` clock the drivers use: as long before monotonic now as it is
+    before the node clock's now (so a simulated clock makes nothing look stale that is not)."""
+    return time.monotonic() - (ros_now_s(node) - t_ros_s)
+
+
+def monotonic_to_ros_s(node: Node, t_monotonic_s: float) -> float:
+    """A driver's ``time.monotonic()`` time on ``node``'s clock (the inverse of
+    :func:`ros_to_monotonic_s`): e.g. the stamp of a bus reading."""
+    return ros_now_s(node) - (time.monotonic() - t_monotonic_s)
 
 
 class RateMeter:
@@ -290,14 +300,17 @@ class NodeStartupError(RuntimeError):
 
 _stop_requested = threading.Event()
 _stop_raises = True
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_ignore_at_exit_registered = False
 
 
 def _interrupt(signum: int, frame: object) -> None:
-    # only the first signal counts: a terminal's Ctrl-C and a launcher both send SIGINT, and
-    # the second must not land in the clean-up the first one started, nor kill the
-    # interpreter once it has restored the default handlers on its way out
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # only the first signal counts: a terminal's Ctrl-C and a launcher both send SIGINT (and
+    # the launcher SIGTERM after a while); the later ones must not land in the clean-up the
+    # first one started. The handler stays installed and returns on them: switching to
+    # SIG_IGN here would leave a signal already received but not yet handled (a SIGTERM
+    # right behind the SIGINT, while the main thread was in C code) without a handler, and
+    # CPython prints "OSError: Signal 15 ignored due to race condition" with a traceback.
     if _stop_requested.is_set():
         return
     _stop_requested.set()
@@ -305,16 +318,33 @@ def _interrupt(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
 
+def _ignore_stop_signals_at_exit() -> None:
+    # (atexit: after the non-daemon threads are joined, before the interpreter's finalization
+    # puts SIG_DFL back in place of Python handlers, which would let a late signal kill the
+    # process on its way out, status -2 or -15.) Out of a signal handler, signal.signal()
+    # first runs the handlers of signals already received: no race.
+    if threading.current_thread() is not threading.main_thread():
+        return
+    stop_signals_raise(False)  # a signal now only sets the request
+    for signum in _STOP_SIGNALS:
+        if signal.getsignal(signum) is _interrupt:
+            signal.signal(signum, signal.SIG_IGN)
+
+
 def install_stop_signals(raise_interrupt: bool = True) -> None:
     """SIGINT (Ctrl-C) and SIGTERM (systemd, a launcher, `kill`) request a stop once — also
     when the process was started with SIGINT ignored (a background job); from then on both are
-    ignored while the process stops. The request raises KeyboardInterrupt in the main thread
-    while ``raise_interrupt`` (see :func:`stop_signals_raise`); :func:`spin_until_shutdown`
-    returns on it either way."""
+    ignored while the process stops, and at its exit. The request raises KeyboardInterrupt in
+    the main thread while ``raise_interrupt`` (see :func:`stop_signals_raise`);
+    :func:`spin_until_shutdown` returns on it either way."""
+    global _ignore_at_exit_registered
     _stop_requested.clear()
     stop_signals_raise(raise_interrupt)
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    for signum in _STOP_SIGNALS:
+        signal.signal(signum, _interrupt)
+    if not _ignore_at_exit_registered:
+        atexit.register(_ignore_stop_signals_at_exit)
+        _ignore_at_exit_registered = True
 
 
 def stop_signals_raise(raise_interrupt: bool) -> None:
@@ -344,7 +374,12 @@ def init_process(args: Sequence[str] | None = None) -> None:
 def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, build the node, spin until Ctrl-C/SIGTERM, close it, shut down.
 
-    Returns the exit status: 0 after a clean stop, 1 when it cannot start, 2 when the
+    A :class:`HardwareNode` whose ``autostart`` parameter is true is configured, then
+    activated, before the spinning starts (see :func:`autostart`); with it false the node
+    waits unconfigured for its lifecycle services (``ros2 lifecycle set <node> configure``).
+
+    Returns the exit status: 0 after a clean stop, 1 when it cannot start (a transition of the
+    autostart refused: the one line ``[<name>] cannot start: <reason>`` on stderr), 2 when the
     parameters are invalid.
     """
     from .ros_params import ParamBinding  # (ros_params imports this module)
@@ -362,6 +397,8 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
         node = factory()
         forward_python_logging(node.get_logger())
         process: ProcessConfig = ParamBinding(node, ProcessConfig).config
+        if isinstance(node, HardwareNode) and node.autostart:
+            autostart(node)
         executor = make_executor(process.executor)
         executor.add_node(node)
         stop_signals_raise(False)
@@ -382,3 +419,136 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+class TransitionRefused(Exception):
+    """A lifecycle transition of a :class:`HardwareNode` cannot be made; the message is the
+    reason (naming the offending parameter or device)."""
+
+
+PRIMARY_STATES = ("unconfigured", "inactive", "active", "finalized")
+"""The lifecycle's primary states (lifecycle_msgs/State labels)."""
+
+
+class HardwareNode(LifecycleNode):
+    """A managed (lifecycle) node in front of a device, modelled on ros2_control's hardware
+    interfaces: the constructor declares the parameters and makes what needs no hardware;
+    the subclass's hooks do the rest —
+
+    * :meth:`configure_hardware` (configure): open the device and check it, nothing moving;
+    * :meth:`activate_hardware` (activate): power and the control cycle on;
+    * :meth:`deactivate_hardware` (deactivate): back to the configured, idle device;
+    * :meth:`cleanup_hardware` (cleanup): the device closed;
+    * :meth:`shutdown_hardware` (shutdown, error, :meth:`close`): the safe shutdown from any
+      state; idempotent.
+
+    A hook refuses its transition by raising :class:`TransitionRefused` (any other exception
+    refuses it too, as ``<transition> failed: <error>``): the transition returns FAILURE, the
+    reason is kept in :attr:`failure` and logged as one line; a refused configure leaves the
+    device closed (:meth:`cleanup_hardware`). :attr:`lifecycle_state` is the primary state the
+    node is in (the label of lifecycle_msgs/State), updated when a transition completes.
+    """
+
+    def __init__(self, node_name: str, **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self.lifecycle_state = "unconfigured"
+        self.failure: str | None = None
+        self.log_refusals = True  # off while run_node's autostart prints the reason itself
+
+    @property
+    def autostart(self) -> bool:
+        """The ``autostart`` parameter (declared by the node's configuration): run_node
+        configures and activates the node at start-up."""
+        return not self.has_parameter("autostart") or bool(
+            self.get_parameter("autostart").value)
+
+    # hooks: the subclass's ------------------------------------------------------------------
+
+    def configure_hardware(self) -> None:
+        """Open and check the device, nothing moving; raise TransitionRefused."""
+
+    def activate_hardware(self) -> None:
+        """Power and the control cycle on; raise TransitionRefused."""
+
+    def deactivate_hardware(self) -> None:
+        """Back to the configured, idle device; raise TransitionRefused."""
+
+    def cleanup_hardware(self) -> None:
+        """Close the device."""
+
+    def shutdown_hardware(self) -> None:
+        """The safe shutdown from any state; idempotent."""
+
+    # the lifecycle callbacks ----------------------------------------------------------------
+
+    def on_configure(self, state: State) -> TransitionCallbackReturn:
+        return self._transition("configure", self.configure_hardware, "inactive")
+
+    def on_activate(self, state: State) -> TransitionCallbackReturn:
+        return self._transition("activate", self.activate_hardware, "active")
+
+    def on_deactivate(self, state: State) -> TransitionCallbackReturn:
+        return self._transition("deactivate", self.deactivate_hardware, "inactive")
+
+    def on_cleanup(self, state: State) -> TransitionCallbackReturn:
+        return self._transition("cleanup", self.cleanup_hardware, "unconfigured")
+
+    def on_shutdown(self, state: State) -> TransitionCallbackReturn:
+        return self._transition("shutdown", self.shutdown_hardware, "finalized")
+
+    def on_error(self, state: State) -> TransitionCallbackReturn:
+        """(a transition raised past :meth:`_transition`) The safe shutdown; unconfigured."""
+        self._transition("error processing", self.shutdown_hardware, "unconfigured")
+        return TransitionCallbackReturn.SUCCESS
+
+    def _transition(self, name: str, hook: Callable[[], None], target: str
+                    ) -> TransitionCallbackReturn:
+        try:
+            hook()
+        except TransitionRefused as err:
+            reason = str(err)
+        except Exception as err:  # a driver's surprise: refused, never a traceback
+            reason = f"{name} failed: {err!r}"
+        else:
+            self.lifecycle_state, self.failure = target, None
+            return TransitionCallbackReturn.SUCCESS
+        self.failure = reason
+        if self.log_refusals:
+            self.get_logger().error(f"{name} refused: {reason}")
+        if name == "configure":
+            try:
+                self.cleanup_hardware()
+            except Exception as err:
+                self.get_logger().error(f"cleanup after the refused configure failed: {err!r}")
+        return TransitionCallbackReturn.FAILURE
+
+    def close(self) -> None:
+        """The safe shutdown from any state (run_node calls it on Ctrl-C/SIGTERM): the
+        shutdown transition where the state machine allows it (not in the middle of another
+        one), then :meth:`shutdown_hardware` in any case."""
+        if self.lifecycle_state in ("unconfigured", "inactive", "active"):
+            try:
+                self.trigger_shutdown()
+            except Exception:  # RCLError: a transition under way (a stop signal cut it off)
+                pass
+        self.shutdown_hardware()
+
+    def destroy_node(self) -> None:
+        """Node.destroy_node, then the lifecycle state machine: it holds the rcl node, which
+        (rclpy 7.1) would otherwise stay in the graph — its services still discoverable, a
+        stale twin of the next node of the name — until the garbage collector finds the
+        Python node."""
+        super().destroy_node()
+        self._state_machine.destroy_when_not_in_use()
+
+
+def autostart(node: HardwareNode) -> None:
+    """Configure, then activate, ``node``; NodeStartupError with the reason of the transition
+    that was refused (not logged by the node: run_node prints it as its one line)."""
+    node.log_refusals = False
+    try:
+        for trigger in (node.trigger_configure, node.trigger_activate):
+            if trigger() != TransitionCallbackReturn.SUCCESS:
+                raise NodeStartupError(node.failure or f"{trigger.__name__} failed")
+    finally:
+        node.log_refusals = True

@@ -18,6 +18,21 @@ collective thrust in N); and ``estimates`` (Float64MultiArray, labels in
 ``layout.dim[0].label``) at a fifth of that rate, each only while somebody subscribes. (On a
 small ground station every message a Python node handles costs; every tick sends its setpoint to
 PX4 itself, at ``rate_hz``.)
+
+A managed (lifecycle) node, as a ros2_control hardware interface: the constructor declares the
+parameters, topics and services; **configure** opens the MAVLink link (``link.url``: a missing
+serial device is refused as "link.url '/dev/ttyUSB0:921600': no such device") and forwards
+odometry to EKF2 from then on; **activate** starts the ``rate_hz`` loop streaming setpoints to
+PX4; **deactivate** stops it — refused while armed, flying or landing (a ground station must not
+stop streaming in flight; land or kill first); **cleanup** closes the link; **shutdown** (and
+:meth:`close`, on Ctrl-C/SIGTERM) stops the loop and closes the link from any state. ``arm``,
+``start_mission`` and ``land`` are refused unless active; ``kill`` works whenever the link is
+open. The services are under the node: ``/<ns>/uav_controller/arm``, ``…/start_mission``,
+``…/land``, ``…/kill``. With ``autostart`` (default) the process configures and activates at
+start-up.
+
+Time: the node clock throughout (ROS time; /clock with use_sim_time): ages of odometry and
+references, and the conversion of a message stamp to the driver's monotonic clock.
 """
 
 from __future__ import annotations
@@ -39,7 +54,7 @@ from trajectory_msgs.msg import MultiDOFJointTrajectory
 from ..core.params import param, section
 from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
 from ..core.uav_control import UavControlConfig, UavPositionController
-from ..drivers.px4_link import Px4Aborted, Px4Link, Px4LinkConfig, Px4LinkError
+from ..drivers.px4_link import Px4Aborted, Px4Link, Px4LinkConfig, Px4LinkError, Px4OpenError
 from ..drivers.timing import make_thread_realtime, next_deadline
 from .cdr import decode_odometry, decode_point_reference
 from .common import (
@@ -50,8 +65,10 @@ from .common import (
     SENSOR_QOS,
     WARN,
     Diagnostics,
+    HardwareNode,
     RateMeter,
     SpinThread,
+    TransitionRefused,
     ros_now_s,
     ros_to_monotonic_s,
     run_node,
@@ -64,6 +81,10 @@ from .ros_params import ParamBinding
 
 @dataclass(frozen=True)
 class UavControllerNodeConfig:
+    autostart: bool = param(True, read_only=True, description=(
+        "at start-up configure (MAVLink link opened) and activate (setpoints streaming to "
+        "PX4); false: the node waits unconfigured for `ros2 lifecycle set uav_controller "
+        "configure`, then `activate`"))
     rate_hz: float = param(200.0, units="Hz", min=50.0, max=500.0, read_only=True,
                            description="position loop rate")
     gravity_m_s2: float = param(9.81, units="m/s²", positive=True, read_only=True,
@@ -99,9 +120,17 @@ class FlightState(enum.Enum):
 ESTIMATE_LABELS = ("m_hat_kg", "Fq_hat_x_N", "Fq_hat_y_N", "Fq_hat_z_N")
 
 
-class UavControllerNode(Node):
+COMMANDS = ("arm", "start_mission", "land")
+"""The services that block (PX4's hand-shakes), on the helper node, named under this one."""
+
+IN_FLIGHT = (FlightState.ARMED, FlightState.FLYING, FlightState.LANDING)
+"""Flight states in which the setpoint stream must not stop (deactivate is refused)."""
+
+
+class UavControllerNode(HardwareNode):
     def __init__(self, **node_options) -> None:
-        """``node_options``: rclpy Node keyword arguments (namespace, …)."""
+        """``node_options``: rclpy Node keyword arguments (namespace, …). No link yet: see
+        :meth:`configure_hardware`."""
         super().__init__("uav_controller", **node_options)
         self.params = ParamBinding(self, UavControllerNodeConfig, live=(
             "controller", "odometry_timeout_s", "arm_max_odometry_age_s", "reference_timeout_s"),
@@ -109,9 +138,12 @@ class UavControllerNode(Node):
         self.params.check_undeclared()
         cfg: UavControllerNodeConfig = self.params.config
         self.controller = UavPositionController(cfg.controller, cfg.gravity_m_s2)
-        self.link = Px4Link(cfg.link, caller_sends=True)  # each tick sends its setpoint
+        self.link: Px4Link | None = None  # from configure to cleanup
         self._lock = threading.Lock()
         self.state = FlightState.IDLE
+        self._arming = False  # an arm hand-shake under way: deactivate waits for its end
+        self._stop = threading.Event()
+        self._loop: threading.Thread | None = None  # while active
         self._odom: OdometrySample | None = None
         self._ref: PointReference | None = None
         self._held_ref: PointReference | None = None
@@ -142,24 +174,83 @@ class UavControllerNode(Node):
         self._start_pub = self.create_publisher(Header, "mission/start", LATCHED_QOS)
         # arm and land block (the offboard hand-shake takes seconds): they live on a node of
         # their own, in a thread of their own, so odometry keeps flowing meanwhile (not renamed
-        # by a `__node:=` remap meant for this node: no global arguments). kill stays on this
-        # node, whose other callbacks never block: it is served while arm or land runs, and
-        # aborts them (Px4Aborted).
+        # by a `__node:=` remap meant for this node: no global arguments), named under this
+        # node (absolute names: /<ns>/uav_controller/arm). kill stays on this node, whose other
+        # callbacks never block: it is served while arm or land runs, and aborts them
+        # (Px4Aborted).
         self._commands = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),
                               start_parameter_services=False, use_global_arguments=False)
-        for name, handler in (("arm", self._srv_arm), ("start_mission", self._srv_start),
-                              ("land", self._srv_land)):
-            self._commands.create_service(Trigger, name, handler)
-        self.create_service(Trigger, "kill", self._srv_kill)
+        here = self.get_fully_qualified_name()
+        for name, handler in zip(COMMANDS, (self._srv_arm, self._srv_start, self._srv_land),
+                                 strict=True):
+            self._commands.create_service(Trigger, f"{here}/{name}", handler)
+        self.create_service(Trigger, "~/kill", self._srv_kill)
         self._commands_spin = SpinThread(self._commands, name="uav_commands")
-        self.link.start()
-        self._stop = threading.Event()
-        self._loop = threading.Thread(target=self._run, name="uav_control", daemon=True)
-        self._loop.start()
         Diagnostics(self, self._diagnostics)
 
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    def configure_hardware(self) -> None:
+        """Open the MAVLink link (its receiver and service threads: HEARTBEAT, odometry to
+        EKF2); the flight state idle."""
+        cfg: UavControllerNodeConfig = self.params.config
+        link = Px4Link(cfg.link, caller_sends=True)  # each tick sends its setpoint
+        with self._lock:
+            self.link = link  # from now on: a stop signal meanwhile, and close() stops it
+            self.state = FlightState.IDLE
+        try:
+            link.start()
+        except Px4LinkError as err:
+            with self._lock:
+                self.link = None  # start() has closed what it opened
+            if isinstance(err, Px4OpenError):
+                raise TransitionRefused(f"link.url {err.url!r}: {err.detail}") from None
+            raise TransitionRefused(f"link: {err}") from None
+
+    def activate_hardware(self) -> None:
+        """The position loop running: setpoints streaming to PX4 (idle: level, zero
+        thrust)."""
+        if self.link is None:
+            raise TransitionRefused("no link to PX4 (configure first)")
+        self._stop.clear()
+        self._loop = threading.Thread(target=self._run, name="uav_control", daemon=True)
+        self._loop.start()
+
+    def deactivate_hardware(self) -> None:
+        """The loop stopped (no more setpoints); refused while the vehicle is armed, flying
+        or landing, or an arm hand-shake is under way."""
+        with self._lock:
+            armed = self.link is not None and self.link.state().armed
+            if self.state in IN_FLIGHT or armed or self._arming:
+                why = (f"the vehicle is {self.state.value}" if self.state in IN_FLIGHT
+                       else "an arm hand-shake is under way" if self._arming
+                       else "PX4 reports armed")
+                raise TransitionRefused(f"{why}: a ground station must not stop streaming "
+                                        f"setpoints in flight (land or kill first)")
+            self._stop.set()  # under the lock: no arm can start meanwhile
+        self._stop_loop()
+
+    def cleanup_hardware(self) -> None:
+        """The link closed."""
+        self.shutdown_hardware()
+
+    def shutdown_hardware(self) -> None:
+        """The loop stopped and the link closed, from any state; idempotent."""
+        self._stop_loop()
+        with self._lock:
+            link, self.link = self.link, None
+        if link is not None:
+            link.stop()
+
+    def _stop_loop(self) -> None:
+        self._stop.set()
+        loop, self._loop = self._loop, None
+        if loop is not None and loop is not threading.current_thread():
+            loop.join(2.0)
+
     def _run(self) -> None:
-        """The position loop on absolute deadlines (a late tick is caught up, never doubled)."""
+        """(while active) The position loop on absolute deadlines (a late tick is caught up,
+        never doubled)."""
         refused = make_thread_realtime(self.params.config.realtime_priority)
         if refused:
             self._report(f"control loop: {refused}", log=True)
@@ -194,10 +285,11 @@ class UavControllerNode(Node):
             return
         self._odom = sample
         self._odom_rate.tick()
-        if self.params.config.forward_mocap:
-            self.link.set_mocap_pose(sample.p_W_B, sample.quat_W_B_wxyz,
-                                     ros_to_monotonic_s(sample.stamp_s), sample.v_W_B,
-                                     sample.omega_B)
+        link = self.link
+        if link is not None and self.params.config.forward_mocap:  # from configure on
+            link.set_mocap_pose(sample.p_W_B, sample.quat_W_B_wxyz,
+                                ros_to_monotonic_s(self, sample.stamp_s), sample.v_W_B,
+                                sample.omega_B)
 
     def _on_reference(self, raw: bytes) -> None:
         ref = decode_point_reference(raw)
@@ -258,7 +350,7 @@ class UavControllerNode(Node):
                                        ref.v_W, ref.a_W, ref.psi)
         q = R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, cmd.yaw_d))
         if not self.link.set_attitude_setpoint(q, cmd.thrust_N,
-                                               ros_to_monotonic_s(odom.stamp_s)):
+                                               ros_to_monotonic_s(self, odom.stamp_s)):
             self._report("the link refused a non-finite setpoint; the last one holds")
             return
         self._publish_setpoint(now, q, cmd.thrust_N)
@@ -296,11 +388,12 @@ class UavControllerNode(Node):
         """(lock held) Hand the vehicle to PX4's AUTO.LAND."""
         self.state = FlightState.LANDING
         self._report(f"failsafe: {reason}: landing", log=True)
-        threading.Thread(target=self._land_quietly, args=(self.link.kills,), daemon=True).start()
+        threading.Thread(target=self._land_quietly, args=(self.link, self.link.kills),
+                         daemon=True).start()
 
-    def _land_quietly(self, kills_seen: int) -> None:
+    def _land_quietly(self, link: Px4Link, kills_seen: int) -> None:
         try:
-            self.link.land(kills_seen)
+            link.land(kills_seen)
         except Px4Aborted:
             self.get_logger().warning("failsafe landing aborted by a kill")
         except Px4LinkError as err:
@@ -308,8 +401,18 @@ class UavControllerNode(Node):
 
     # -- services ------------------------------------------------------------------------------
 
+    def _inactive(self) -> str | None:
+        """(lock held) Why the flight services refuse now: the node is not active."""
+        if self.lifecycle_state != "active" or self._stop.is_set() or self.link is None:
+            state = "deactivating" if self.lifecycle_state == "active" else self.lifecycle_state
+            return f"{self.get_name()} is {state}"
+        return None
+
     def _refusal(self, now: float) -> str | None:
         cfg = self.params.config
+        inactive = self._inactive()
+        if inactive is not None:
+            return inactive
         if self.state != FlightState.IDLE:
             return f"cannot arm in state {self.state.value}"
         if not self.link.state().link_alive:
@@ -330,15 +433,19 @@ class UavControllerNode(Node):
     def _srv_arm(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
             refusal = self._refusal(ros_now_s(self))
-            kills = self.link.kills  # a kill from now on aborts the hand-shake
+            link = self.link
+            if refusal is None:
+                kills = link.kills  # a kill from now on aborts the hand-shake
+                self._arming = True  # deactivate refused until the end of it
         if refusal is None:
             try:
-                self.link.start_offboard(kills)  # OFFBOARD, then arm, each confirmed by PX4
+                link.start_offboard(kills)  # OFFBOARD, then arm, each confirmed by PX4
             except Px4Aborted as err:
                 refusal = str(err)
             except Px4LinkError as err:
                 refusal = f"PX4 refused: {err}"
         with self._lock:
+            self._arming = False
             if refusal is None and self.state != FlightState.IDLE:  # a kill came at the end
                 refusal = f"armed, but the state is {self.state.value} now"
             if refusal is None:
@@ -353,6 +460,10 @@ class UavControllerNode(Node):
     def _srv_start(self, request: Trigger.Request, response: Trigger.Response
                    ) -> Trigger.Response:
         with self._lock:
+            inactive = self._inactive()
+            if inactive is not None:
+                response.success, response.message = False, inactive
+                return response
             if self.state != FlightState.ARMED:
                 response.success = False
                 response.message = f"start_mission needs state armed (now {self.state.value})"
@@ -366,12 +477,17 @@ class UavControllerNode(Node):
     def _srv_land(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         with self._lock:
+            inactive = self._inactive()
+            if inactive is not None:
+                response.success, response.message = False, inactive
+                return response
             if self.state == FlightState.KILLED:
                 response.success, response.message = False, "cannot land in state killed"
                 return response
-            kills = self.link.kills  # a kill from now on aborts the mode switch
+            link = self.link
+            kills = link.kills  # a kill from now on aborts the mode switch
         try:
-            self.link.land(kills)
+            link.land(kills)
         except Px4Aborted as err:
             response.success, response.message = False, str(err)
             return response
@@ -387,9 +503,15 @@ class UavControllerNode(Node):
     def _srv_kill(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
         with self._lock:
+            link = self.link
+            if link is None:  # in any lifecycle state with the link open, kill is served
+                response.success = False
+                response.message = (f"no link to PX4: {self.get_name()} is "
+                                    f"{self.lifecycle_state}")
+                return response
             self.state = FlightState.KILLED
         try:
-            self.link.kill()
+            link.kill()
         except Px4LinkError as err:
             response.success, response.message = False, f"kill not confirmed: {err}"
             return response
@@ -399,35 +521,51 @@ class UavControllerNode(Node):
     # -- diagnostics and shutdown --------------------------------------------------------------
 
     def _diagnostics(self):
+        """``controller`` (WARN while not active) and ``px4_link`` (hardware_id: the link URL;
+        WARN while the link is closed)."""
         now = ros_now_s(self)
-        link = self.link.state()
-        ages = np.array(self.link.setpoint_ages())  # every setpoint computed from a sample
+        lifecycle = self.lifecycle_state
+        url = self.params.config.link.url
         age = self._odometry_age(now)
         fresh = age <= self.params.config.odometry_timeout_s
         level = OK if fresh else (ERROR if self.state == FlightState.FLYING else WARN)
         error = self._error[0] if now - self._error[1] < 5.0 else ""
-        controller = status("controller", ERROR if error else level, error or self.state.value,
+        if error:
+            level, message = ERROR, error
+        elif lifecycle != "active":
+            level, message = max(level, WARN), lifecycle
+        else:
+            message = self.state.value
+        controller = status("controller", level, message, lifecycle=lifecycle,
                             state=self.state.value, odometry_age_s=float(age),
                             reference_age_s=float(now - self._ref.stamp_s) if self._ref
                             else math.inf,
                             odometry_rate_hz=self._odom_rate.rate_hz(),
                             m_hat_kg=float(self.controller.m_hat))
-        values = {"mode": link.mode, "armed": link.armed, "setpoints_sent": link.setpoints_sent,
-                  "loop_late_ticks": self._late_ticks,
-                  "setpoints_rejected": link.setpoints_rejected}
+        link = self.link
+        if link is None:
+            return [controller, status("px4_link", WARN, f"{lifecycle}: link closed",
+                                       hardware_id=url, lifecycle=lifecycle)]
+        ls = link.state()
+        ages = np.array(link.setpoint_ages())  # every setpoint computed from a sample
+        values = {"lifecycle": lifecycle, "mode": ls.mode, "armed": ls.armed,
+                  "setpoints_sent": ls.setpoints_sent, "loop_late_ticks": self._late_ticks,
+                  "setpoints_rejected": ls.setpoints_rejected}
         if ages.size:
             p50, p99 = (1e3 * np.percentile(ages, (50, 99))).tolist()
             values["sample_age_p50_ms"], values["sample_age_p99_ms"] = p50, p99
-        px4 = status("px4_link", OK if link.link_alive else ERROR, link.link_reason or link.mode,
-                     **values)
+        px4 = status("px4_link", OK if ls.link_alive else ERROR, ls.link_reason or ls.mode,
+                     hardware_id=url, **values)
         return [controller, px4]
 
     def close(self) -> None:
-        self._stop.set()
-        self._loop.join(2.0)
-        self._commands_spin.stop()
-        self._commands.destroy_node()
-        self.link.stop()
+        """The safe shutdown from any state (loop stopped, link closed), then the command
+        services' thread; idempotent."""
+        super().close()
+        spin, self._commands_spin = self._commands_spin, None
+        if spin is not None:
+            spin.stop()
+            self._commands.destroy_node()
 
 
 def main(args=None) -> int:

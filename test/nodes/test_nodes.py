@@ -27,6 +27,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.srv import SetParameters
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -106,6 +107,13 @@ def closing(node: Node) -> Iterator[Node]:
         if close is not None:
             close()
         node.destroy_node()
+
+
+def activate(node):
+    """A managed node configured, then activated (what run_node's autostart does)."""
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.failure
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.failure
+    return node
 
 
 def record(node: Node, msg_type, topic: str, qos=10) -> list:
@@ -393,6 +401,7 @@ def test_uav_controller_arms_only_when_ready_then_flies_and_kills(ros, spin):
     twin.start()
     try:
         with closing(UavControllerNode()) as node, closing(Node("probe")) as probe:
+            activate(node)
             emulator.start()  # after the node: its link listens on the port by now
             feed = {"odom_age_s": None, "reference": False}
             odom_pub = probe.create_publisher(Odometry, "odom", SENSOR_QOS)
@@ -417,7 +426,7 @@ def test_uav_controller_arms_only_when_ready_then_flies_and_kills(ros, spin):
             probe.create_timer(0.02, reference_tick)
             thrust = record(probe, WrenchStamped, "setpoint/thrust")
             starts = record(probe, Header, "mission/start", LATCHED_QOS)
-            arm, start_mission, kill = (probe.create_client(Trigger, name)
+            arm, start_mission, kill = (probe.create_client(Trigger, f"/uav_controller/{name}")
                                         for name in ("arm", "start_mission", "kill"))
             nodes = [node, probe]
             assert spin(nodes, lambda: node.link.state().link_alive, 5.0)
@@ -503,7 +512,7 @@ def arm_controller(ros) -> Iterator[tuple[ArmControllerNode, Node]]:
     with DxlBusEmulator(DxlBusEmulatorConfig(), None, ARM_MAPPING) as emulator:
         ros(arm_params(emulator.port_path), "arm_controller")
         with closing(ArmControllerNode()) as node, closing(Node("probe")) as probe:
-            yield node, probe
+            yield activate(node), probe
 
 
 @pytest.mark.twin
@@ -559,7 +568,7 @@ def test_arm_controller_does_not_adapt_on_stale_joints(ros, spin):
         params = arm_params(emulator.port_path)
         params["bus"]["max_consecutive_failures"] = 200  # the bus must outlive the silence
         ros(params, "arm_controller")
-        with closing(ArmControllerNode()) as node:
+        with closing(activate(ArmControllerNode())) as node:
             assert spin([node], lambda: node.runner.state().cycles > 20, 5.0)
             n_hat = node.controller.N_hat.copy()
             cycles = node.runner.state().cycles

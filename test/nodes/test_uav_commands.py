@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from nav_msgs.msg import Odometry
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
@@ -71,6 +72,8 @@ def rig(ros, spin) -> Iterator[Rig]:
     node = UavControllerNode()
     probe = Node("probe")
     try:
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.failure
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.failure
         emulator.start()  # after the node: its link listens on the port by now
         odom_pub = probe.create_publisher(Odometry, "odom", SENSOR_QOS)
         ref_pub = probe.create_publisher(MultiDOFJointTrajectory, "reference/uav", COMMAND_QOS)
@@ -85,7 +88,7 @@ def rig(ros, spin) -> Iterator[Rig]:
                                                 "base_link"))
 
         probe.create_timer(0.01, feed)
-        clients = {name: probe.create_client(Trigger, name)
+        clients = {name: probe.create_client(Trigger, f"/uav_controller/{name}")
                    for name in ("arm", "start_mission", "land", "kill")}
         rig = Rig(node, probe, emulator, clients)
         assert spin(rig.nodes, lambda: node.link.state().link_alive, 5.0)
