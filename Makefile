@@ -22,7 +22,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 
 .DEFAULT_GOAL := $(STAMP)
-.PHONY: demo test test-fast bench colcon-check clean distclean
+.PHONY: demo test test-fast bench colcon-check jazzy-check clean distclean
 
 # Editable install: code edits apply at once. PEP 660 editable installs leave out setup.py's
 # data_files, so the rule indexes the package in the venv itself, its share/ linked to the
@@ -66,6 +66,15 @@ bench: $(STAMP)
 
 colcon-check: $(STAMP)
 	VENV=$(abspath $(VENV)) bash .ci/colcon_check.sh
+
+# The package through a real ROS 2 Jazzy command line (ros2 launch/topic/param/service/lifecycle,
+# colcon build and test): JAZZY_ENV is the script that puts it on the path (/opt/ros/jazzy/
+# setup.bash, or the env.sh of /work/shared/tools/ros2-cli-env.sh). Not part of `make test`: CI
+# has no ROS command line. Needs no .venv, and runs without it in AMENT_PREFIX_PATH.
+JAZZY_ENV ?= /tmp/jazzy/env.sh
+jazzy-check:
+	p="$${AMENT_PREFIX_PATH#$(abspath $(VENV))}"; \
+	AMENT_PREFIX_PATH="$${p#:}" bash test/jazzy/check_cli.sh $(JAZZY_ENV)
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache *.egg-info

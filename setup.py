@@ -14,6 +14,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/config/scenarios', sorted(glob('config/scenarios/*.yaml'))),
+        ('share/' + package_name + '/config/rviz', sorted(glob('config/rviz/*.rviz'))),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.py'))),
     ],
     install_requires=['setuptools'],
@@ -23,7 +24,9 @@ setup(
     description='Aerial manipulator (PX4 hexarotor + 3-DOF arm): controller, ROS 2 nodes, '
     'MuJoCo twin.',
     license='Apache-2.0',
-    tests_require=['pytest'],
+    # colcon test runs pytest (not unittest) when a test extra names it: setuptools >= 72
+    # ignores tests_require, the key colcon used to read.
+    extras_require={'test': ['pytest']},
     entry_points={
         # setup.cfg puts them in lib/aerial_manip_ros/, where `ros2 run` and launch_ros look.
         'console_scripts': [
@@ -38,6 +41,7 @@ setup(
             'aerial-manip-play = aerial_manip_ros.bags.player:main',
             'aerial-manip-report = aerial_manip_ros.bags.report:main',
             'aerial-manip-evaluate = aerial_manip_ros.bags.evaluator:main',
+            'aerial-manip-urdf = aerial_manip_ros.nodes.urdf_tool:main',
         ],
     },
 )

@@ -21,6 +21,23 @@ cd "$ws"
 # COLCON_HOME in the scratch dir: no user defaults or mixins change the build.
 COLCON_HOME=$ws/colcon_home "$colcon" build --base-paths src
 
+# `colcon test` runs pytest only if the package declares a test dependency on it in what
+# setup.py gives setuptools (extras_require test; setuptools >= 72 drops tests_require), else
+# `python -m unittest`, which finds none of the tests: ask colcon as its test step does.
+"$venv/bin/python" - "$repo/setup.py" <<'EOF'
+import sys
+from pathlib import Path
+
+from colcon_core.task.python.test import has_test_dependency
+from colcon_python_setup_py.package_identification.python_setup_py import get_setup_information
+
+setup_py_data = get_setup_information(Path(sys.argv[1]))
+assert has_test_dependency(setup_py_data, 'pytest'), (
+    'colcon test would run unittest: setup.py declares no test dependency on pytest '
+    f"(extras_require: {setup_py_data.get('extras_require')})")
+print('ok: colcon test runs the tests with pytest (a test dependency on pytest in setup.py)')
+EOF
+
 prefix=$ws/install/$pkg
 failures=0
 expect_file() {
@@ -30,7 +47,7 @@ expect_file "$prefix/share/ament_index/resource_index/packages/$pkg"
 expect_file "$prefix/share/$pkg/package.xml"
 # The console scripts, where `ros2 run` and launch_ros look for them (setup.cfg: install_scripts).
 scripts=(aerial-manip-sim aerial-manip-bringup aerial-manip-record aerial-manip-play
-         aerial-manip-report aerial-manip-evaluate mocap reference uav_controller
+         aerial-manip-report aerial-manip-evaluate aerial-manip-urdf mocap reference uav_controller
          arm_controller twin)
 for script in "${scripts[@]}"; do
   expect_file "$prefix/lib/$pkg/$script"
@@ -45,7 +62,8 @@ for f in config/twin.yaml config/rig.yaml config/scenarios/example2_oa.yaml \
 done
 # Every data file that setup.py and package_data declare must land in the install tree.
 shopt -s nullglob
-for f in "$repo"/config/*.yaml "$repo"/config/scenarios/*.yaml "$repo"/launch/*.py; do
+for f in "$repo"/config/*.yaml "$repo"/config/scenarios/*.yaml "$repo"/config/rviz/*.rviz \
+    "$repo"/launch/*.py; do
   expect_file "$prefix/share/$pkg/${f#"$repo"/}"
 done
 site=$(echo "$prefix"/lib/python3*/site-packages)

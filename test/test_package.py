@@ -128,3 +128,54 @@ def test_colcon_builds_and_installs_the_package():
         text=True,
     )
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_colcon_test_runs_pytest():
+    """colcon's python test step runs pytest only for a package with a test dependency on it
+    (colcon_core.task.python.test.has_test_dependency: tests_require or the extras test,
+    tests, testing); setuptools >= 72 drops tests_require, and colcon falls back to unittest,
+    which finds nothing ("Ran 0 tests")."""
+    from colcon_core.task.python.test import has_test_dependency
+
+    extras = _setup_py_keyword('extras_require')
+    assert 'pytest' in extras['test']
+    assert has_test_dependency({'extras_require': extras}, 'pytest')
+
+
+def test_pytest_starts_beside_the_launch_testing_plugins_of_jazzy(tmp_path):
+    """A sourced Jazzy puts launch_testing's and launch_testing_ros's pytest11 plugins on the
+    path; their hooks take the py.path arguments that pytest 9 removed, and pytest refuses to
+    start with them. Stand-ins with the same entry point names and the same kind of hook must
+    not stop the suite (pytest.ini: -p no:launch_testing -p no:launch_ros)."""
+    plugin = (
+        'def pytest_pycollect_makemodule(path, parent):  # py.path argument: gone in pytest 9\n'
+        '    return None\n'
+    )
+    for dist, name in (('launch_testing', 'launch_testing'), ('launch_testing_ros', 'launch_ros')):
+        module = f'fake_{dist}_plugin'
+        (tmp_path / f'{module}.py').write_text(plugin)
+        info = tmp_path / f'{dist}-0.0.0.dist-info'
+        info.mkdir()
+        (info / 'METADATA').write_text(f'Metadata-Version: 2.1\nName: {dist}\nVersion: 0.0.0\n')
+        (info / 'entry_points.txt').write_text(f'[pytest11]\n{name} = {module}\n')
+    env = {**os.environ,
+           'PYTHONPATH': os.pathsep.join(filter(None, [str(tmp_path),
+                                                       os.environ.get('PYTHONPATH')]))}
+    env.pop('PYTEST_ADDOPTS', None)  # (colcon test sets it)
+    command = [sys.executable, '-m', 'pytest', '--collect-only', '-q',
+               'test/test_package.py::test_manifest_is_format_3_ament_python']
+    result = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+    # the stand-ins do break pytest when the ini file does not disable them
+    result = subprocess.run([*command, '-c', os.devnull, '--rootdir', str(ROOT)], cwd=ROOT,
+                            env=env, capture_output=True, text=True)
+    assert result.returncode != 0 and 'PluginValidationError' in result.stdout + result.stderr, \
+        result.stdout + result.stderr
+
+
+def test_the_jazzy_cli_check_is_valid_bash():
+    """test/jazzy/check_cli.sh runs only where a ROS CLI is (make jazzy-check): here, its
+    syntax."""
+    result = subprocess.run(['bash', '-n', str(ROOT / 'test' / 'jazzy' / 'check_cli.sh')],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
