@@ -34,7 +34,6 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.rcutils_logger import RcutilsLogger
 from rclpy.lifecycle import LifecycleNode, State, TransitionCallbackReturn
-from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -256,10 +255,6 @@ class SpinThread:
 PACKAGE_LOGGER = "aerial_manip_ros"
 """The Python logger of the package's modules (drivers, twin): ``logging.getLogger(__name__)``."""
 
-_SEVERITY = ((logging.CRITICAL, LoggingSeverity.FATAL), (logging.ERROR, LoggingSeverity.ERROR),
-             (logging.WARNING, LoggingSeverity.WARN), (logging.INFO, LoggingSeverity.INFO))
-
-
 class RosLogHandler(logging.Handler):
     """Python ``logging`` records to a ROS logger: the console as ROS prints it, the ROS log
     files and — once :attr:`target` is a node's logger — /rosout. Each message starts with the
@@ -271,17 +266,31 @@ class RosLogHandler(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
-            severity = next((sev for level, sev in _SEVERITY if record.levelno >= level),
-                            LoggingSeverity.DEBUG)
-            source = record.name.rpartition(".")[2]
-            self.target.log(f"[{source}] {self.format(record)}", severity)
+            message = f"[{record.name.rpartition('.')[2]}] {self.format(record)}"
+            target, level = self.target, record.levelno
+            # one call site per severity: rclpy's logger fixes the severity of each call site
+            # (the first frame outside rclpy) at its first call, and refuses another one later
+            if level >= logging.CRITICAL:
+                target.fatal(message)
+            elif level >= logging.ERROR:
+                target.error(message)
+            elif level >= logging.WARNING:
+                target.warning(message)
+            elif level >= logging.INFO:
+                target.info(message)
+            else:
+                target.debug(message)
         except Exception:  # a log line must never take a driver thread down
             self.handleError(record)
 
 
 def forward_python_logging(target: RcutilsLogger) -> RosLogHandler:
     """Route the package's Python log records (INFO and up) to ``target``; called again, it
-    re-targets the one handler (the process's logger at start-up, the node's once built)."""
+    re-targets the one handler (the process's logger at start-up, the node's once built).
+
+    The package's loggers that exist by then are made to propagate to it: a process that
+    imported ``launch`` (a launch file's process, a test run in a Jazzy environment) creates
+    its loggers as launch's LaunchLogger, which does not propagate."""
     log = logging.getLogger(PACKAGE_LOGGER)
     handler = next((h for h in log.handlers if isinstance(h, RosLogHandler)), None)
     if handler is None:
@@ -291,6 +300,9 @@ def forward_python_logging(target: RcutilsLogger) -> RosLogHandler:
     if log.level == logging.NOTSET:
         log.setLevel(logging.INFO)
     log.propagate = False  # not again on stderr through a root handler
+    for name, child in list(logging.Logger.manager.loggerDict.items()):
+        if name.startswith(PACKAGE_LOGGER + ".") and isinstance(child, logging.Logger):
+            child.propagate = True
     return handler
 
 

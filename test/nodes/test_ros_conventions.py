@@ -117,38 +117,69 @@ def test_diagnostics_are_on_slash_diagnostics_whatever_the_namespace(ros, spin):
 
 
 class _Sink:
-    """A stand-in for a ROS logger: what it was asked to log."""
+    """A stand-in for a ROS logger: what it was asked to log, at which severity."""
 
     def __init__(self) -> None:
         self.lines: list[tuple[str, LoggingSeverity]] = []
 
-    def log(self, message: str, severity: LoggingSeverity) -> bool:
-        self.lines.append((message, severity))
-        return True
+    def _at(severity: LoggingSeverity):
+        def log(self, message: str) -> bool:
+            self.lines.append((message, severity))
+            return True
+        return log
+
+    debug, info, warning = (_at(LoggingSeverity.DEBUG), _at(LoggingSeverity.INFO),
+                            _at(LoggingSeverity.WARN))
+    error, fatal = _at(LoggingSeverity.ERROR), _at(LoggingSeverity.FATAL)
 
 
 def test_the_package_python_log_records_go_to_the_ros_logger_with_their_severity():
+    # (created first, as the modules' loggers are: after an import of launch a new logger is a
+    # LaunchLogger that does not propagate, which forward_python_logging undoes)
+    log = logging.getLogger(f"{PACKAGE_LOGGER}.drivers.xm430_bus")
     sink = _Sink()
     handler = forward_python_logging(sink)
     try:
-        log = logging.getLogger(f"{PACKAGE_LOGGER}.drivers.xm430_bus")
         log.debug("not shown")  # below INFO: dropped, as the ROS logger's default
         log.info("bus opened at %d baud", 1_000_000)
         log.warning("joint2 did not answer")
         log.error("torque off")
+        log.critical("bus gone")
         assert sink.lines == [
             ("[xm430_bus] bus opened at 1000000 baud", LoggingSeverity.INFO),
             ("[xm430_bus] joint2 did not answer", LoggingSeverity.WARN),
-            ("[xm430_bus] torque off", LoggingSeverity.ERROR)]
+            ("[xm430_bus] torque off", LoggingSeverity.ERROR),
+            ("[xm430_bus] bus gone", LoggingSeverity.FATAL)]
         # re-targeted, not doubled
         second = _Sink()
         assert forward_python_logging(second) is handler
         log.warning("again")
-        assert len(sink.lines) == 3 and second.lines == [("[xm430_bus] again",
+        assert len(sink.lines) == 4 and second.lines == [("[xm430_bus] again",
                                                           LoggingSeverity.WARN)]
         assert not logging.getLogger(PACKAGE_LOGGER).propagate
     finally:
         logging.getLogger(PACKAGE_LOGGER).removeHandler(handler)
+
+
+def test_records_of_every_severity_reach_a_real_ros_logger_without_an_error(ros, capfd):
+    """rclpy's logger fixes the severity of each call site: one site for all severities would
+    raise on the second ("Logger severity cannot be changed between calls")."""
+    ros()
+    log = logging.getLogger(f"{PACKAGE_LOGGER}.drivers.xm430_bus")
+    node = Node("severity_probe")
+    handler = forward_python_logging(node.get_logger())
+    try:
+        for _ in range(2):
+            log.info("info line")
+            log.warning("warning line")
+            log.error("error line")
+        err = capfd.readouterr().err
+        assert "Logging error" not in err and "Traceback" not in err, err
+        assert err.count("[xm430_bus] warning line") == 2, err
+        assert err.count("[xm430_bus] error line") == 2, err
+    finally:
+        logging.getLogger(PACKAGE_LOGGER).removeHandler(handler)
+        node.destroy_node()
 
 
 def test_a_driver_warning_reaches_rosout_under_the_node_name(ros, spin):
@@ -158,10 +189,11 @@ def test_a_driver_warning_reaches_rosout_under_the_node_name(ros, spin):
     logs = record(probe, Log, "/rosout", QoSProfile(
         depth=100, reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    log = logging.getLogger(f"{PACKAGE_LOGGER}.drivers.px4_link")
     handler = forward_python_logging(node.get_logger())
     try:
         assert spin([node, probe], lambda: node.count_subscribers("/rosout") > 0, 5.0)
-        logging.getLogger(f"{PACKAGE_LOGGER}.drivers.px4_link").warning("no heartbeat")
+        log.warning("no heartbeat")
         assert spin([node, probe], lambda: any(m.msg == "[px4_link] no heartbeat"
                                                for m in logs), 5.0)
         line = next(m for m in logs if m.msg == "[px4_link] no heartbeat")
