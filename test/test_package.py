@@ -173,9 +173,9 @@ def test_pytest_starts_beside_the_launch_testing_plugins_of_jazzy(tmp_path):
         result.stdout + result.stderr
 
 
-def test_the_jazzy_cli_check_is_valid_bash():
-    """test/jazzy/check_cli.sh runs only where a ROS CLI is (make jazzy-check): here, its
-    syntax."""
-    result = subprocess.run(['bash', '-n', str(ROOT / 'test' / 'jazzy' / 'check_cli.sh')],
+@pytest.mark.parametrize('script', ['check_cli.sh', 'tf2_msgs_overlay.sh'])
+def test_the_jazzy_cli_scripts_are_valid_bash(script):
+    """test/jazzy/ runs only where a ROS CLI is (make jazzy-check): here, their syntax."""
+    result = subprocess.run(['bash', '-n', str(ROOT / 'test' / 'jazzy' / script)],
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

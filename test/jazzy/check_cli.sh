@@ -10,7 +10,8 @@
 # /opt/ros/jazzy/setup.bash or the env.sh of /work/shared/tools/ros2-cli-env.sh. Prints one
 # PASS/FAIL/SKIP line per check and a verdict; exits 1 when any check fails. Every ROS process
 # stays on loopback, on ROS_DOMAIN_ID (default 77). Takes ~8 minutes (colcon test: ~5;
-# CHECK_CLI_COLCON_TEST=0 skips it; CHECK_CLI_KEEP=1 keeps the workspace and its logs).
+# CHECK_CLI_COLCON_TEST=0 skips it; CHECK_CLI_KEEP=1 keeps the workspace and its logs;
+# CHECK_CLI_OVERLAY=<setup.bash> sources a workspace on top, e.g. one with tf2_msgs).
 set -euo pipefail
 
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
@@ -23,6 +24,12 @@ export ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-77}
 set +u  # ROS setup scripts read unset variables
 # shellcheck disable=SC1090
 source "$env_sh"
+# CHECK_CLI_OVERLAY: a workspace's setup.bash sourced on top (e.g. one with tf2_msgs, which the
+# ROS 2 command line built from sources lacks and every apt install has)
+if [[ -n ${CHECK_CLI_OVERLAY:-} ]]; then
+  # shellcheck disable=SC1090
+  source "$CHECK_CLI_OVERLAY"
+fi
 set -u
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST  # whatever the environment script set
 command -v ros2 >/dev/null && command -v colcon >/dev/null \
@@ -219,6 +226,20 @@ else
   fail c.params "the graph is not up"
 fi
 
+# -- i. TF: world → base_link from the mocap node -------------------------------------------------
+if ((up)); then
+  if python3 -c "import tf2_msgs.msg" 2>/dev/null; then
+    out=$(timeout -s INT 20 ros2 topic echo --once /tf tf2_msgs/msg/TFMessage 2>&1 || true)
+    if grep -q "frame_id: world" <<<"$out" && grep -q "child_frame_id: base_link" <<<"$out"; then
+      pass i.tf "/tf carries world -> base_link"
+    else
+      fail i.tf "no world -> base_link on /tf: $(head -c 300 <<<"$out")"
+    fi
+  else
+    skip i.tf "tf2_msgs is not installed in this environment (CHECK_CLI_OVERLAY: a workspace with it)"
+  fi
+fi
+
 # -- d. the flight through the services ----------------------------------------------------------
 # call NAME: ros2 service call of a std_srvs/Trigger service; output in call_out, 0 on success
 call() {
@@ -241,7 +262,16 @@ if ((up)); then
       pass d.arm "$svc/arm (attempt $attempt): $(tail -1 <<<"$call_out")"
       if call "$svc/start_mission"; then
         pass d.start_mission "$svc/start_mission: $(tail -1 <<<"$call_out")"
-        sleep 10
+        sleep 5
+        # a ground station must not stop streaming setpoints in flight
+        out=$(ros2_q lifecycle set --no-daemon /uav_controller deactivate)
+        state=$(ros2_q lifecycle get --no-daemon /uav_controller)
+        if [[ $out == *"Transitioning failed"* && $state == active* ]]; then
+          pass e.deactivate_refused_in_flight "/uav_controller: $out; still $state"
+        else
+          fail e.deactivate_refused_in_flight "/uav_controller: $out; now $state"
+        fi
+        sleep 5
         if kill -0 "$twin_pid" 2>/dev/null && call "$svc/land"; then
           pass d.land "after 10 s of flight: $svc/land: $(tail -1 <<<"$call_out")"
         else
@@ -278,10 +308,33 @@ if ((up)); then
       if [[ $state == active* ]]; then pass "e.lifecycle_get $n" "$state"
       else fail "e.lifecycle_get $n" "$state"; fi
     done
-    for transition in deactivate activate; do
+    # once landed and disarmed (AUTO.LAND takes a while): the UAV controller stops and starts
+    # streaming again
+    for attempt in $(seq 1 15); do
+      out=$(ros2_q lifecycle set --no-daemon /uav_controller deactivate)
+      [[ $out == *"Transitioning successful"* ]] && break
+      sleep 2
+    done
+    state=$(ros2_q lifecycle get --no-daemon /uav_controller)
+    if [[ $out == *"Transitioning successful"* && $state == inactive* ]]; then
+      pass "e.lifecycle_set deactivate" "/uav_controller (landed, attempt $attempt): $out; now $state"
+      out=$(ros2_q lifecycle set --no-daemon /uav_controller activate)
+      state=$(ros2_q lifecycle get --no-daemon /uav_controller)
+      if [[ $out == *"Transitioning successful"* && $state == active* ]]; then
+        pass "e.lifecycle_set activate" "/uav_controller: $out; now $state"
+      else
+        fail "e.lifecycle_set activate" "/uav_controller: $out; now $state"
+      fi
+    else
+      fail "e.lifecycle_set deactivate" "/uav_controller: $out; now $state"
+    fi
+    # the arm: torque off, bus closed, bus opened and checked again. Not activate: with the
+    # torque off the arm hangs limp, outside the bus's safety limits, and torque-on is then
+    # refused by design (activate re-reads the joints within their limits)
+    for step in deactivate:inactive cleanup:unconfigured configure:inactive; do
+      transition=${step%%:*} want=${step##*:}
       out=$(ros2_q lifecycle set --no-daemon /arm_controller "$transition")
       state=$(ros2_q lifecycle get --no-daemon /arm_controller)
-      want=$([[ $transition == activate ]] && echo active || echo inactive)
       if [[ $out == *"Transitioning successful"* && $state == "$want"* ]]; then
         pass "e.lifecycle_set $transition" "/arm_controller: $out; now $state"
       else
