@@ -81,6 +81,10 @@ def _on_controller_exit(node: str, event, context):
     if context.is_shutdown:
         return None
     code = event.returncode
+    if code == 0:
+        # a clean stop: the node was asked to (a terminal's Ctrl-C reaches the nodes before
+        # the launch itself knows it is shutting down); the rest stop too, without an alarm
+        return [Shutdown(reason=f'{node} stopped')]
     if context.launch_configurations.get('on_controller_exit') == 'respawn':
         return [LogInfo(msg=f'{node} exited with code {code}: respawning in '
                             f'{RESPAWN_DELAY_S:g} s (on_controller_exit:=respawn)')]

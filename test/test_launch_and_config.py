@@ -291,6 +291,12 @@ def test_rig_launch_shuts_down_loudly_or_respawns_when_a_controller_exits(instal
         stopping = _context(on_controller_exit='shutdown')
         stopping.is_shutdown = True  # Ctrl-C: every node exits, no second reason
         assert not on_exit(event, stopping)
+        # a clean stop (exit 0: the node was asked to, e.g. a terminal's Ctrl-C that reached it
+        # before the launch): the launch stops too, without the alarm
+        actions = on_exit(types.SimpleNamespace(returncode=0),
+                          _context(on_controller_exit='shutdown'))
+        (shutdown,) = _of(actions, 'Shutdown')
+        assert not _of(actions, 'LogInfo') and name in shutdown.kwargs['reason']
     for name in RIG_NODES - {'arm_controller', 'uav_controller'}:
         assert 'on_exit' not in nodes[name] and 'respawn' not in nodes[name], name
 

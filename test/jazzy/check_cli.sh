@@ -71,11 +71,11 @@ start_launch() {
 }
 
 # ros2_q ARGS...: a ros2 command that looks a node up (--no-daemon: its own discovery; on a
-# loaded machine that can miss the node): again, up to 3 times, while it answers "Node not
+# loaded machine that can miss the node): again, up to 6 times, while it answers "Node not
 # found". Its output on stdout, status 0.
 ros2_q() {
   local out attempt
-  for attempt in 1 2 3; do
+  for attempt in 1 2 3 4 5 6; do
     out=$(timeout 60 ros2 "$@" 2>&1) || true
     [[ $out == *"Node not found"* ]] || break
     sleep 1
