@@ -29,16 +29,18 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         # setup.cfg puts them in lib/aerial_manip_ros/, where `ros2 run` and launch_ros look.
+        # The node processes start through aerial_manip_ros.entry: a stop signal is recorded
+        # from the first instant, before the node's module (rclpy, numpy, MuJoCo) is imported.
         'console_scripts': [
             'aerial-manip-sim = aerial_manip_ros.twin.cli:main',
             'aerial-manip-bringup = aerial_manip_ros.nodes.bringup:main',
-            'mocap = aerial_manip_ros.nodes.mocap_node:main',
-            'reference = aerial_manip_ros.nodes.reference_node:main',
-            'uav_controller = aerial_manip_ros.nodes.uav_controller_node:main',
-            'arm_controller = aerial_manip_ros.nodes.arm_controller_node:main',
-            'twin = aerial_manip_ros.nodes.twin_node:main',
-            'aerial-manip-record = aerial_manip_ros.bags.recorder:main',
-            'aerial-manip-play = aerial_manip_ros.bags.player:main',
+            'mocap = aerial_manip_ros.entry:mocap',
+            'reference = aerial_manip_ros.entry:reference',
+            'uav_controller = aerial_manip_ros.entry:uav_controller',
+            'arm_controller = aerial_manip_ros.entry:arm_controller',
+            'twin = aerial_manip_ros.entry:twin',
+            'aerial-manip-record = aerial_manip_ros.entry:record',
+            'aerial-manip-play = aerial_manip_ros.entry:play',
             'aerial-manip-report = aerial_manip_ros.bags.report:main',
             'aerial-manip-evaluate = aerial_manip_ros.bags.evaluator:main',
             'aerial-manip-urdf = aerial_manip_ros.nodes.urdf_tool:main',

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import pytest
 
+from aerial_manip_ros import entry
 from aerial_manip_ros.core.errors import ConfigError
 from aerial_manip_ros.core.params import merge
 from aerial_manip_ros.nodes.graph import flatten, node_sections, read_yaml
@@ -214,8 +215,10 @@ def test_every_node_has_a_console_script_with_its_main():
     assert scripts['aerial-manip-sim'] == 'aerial_manip_ros.twin.cli:main'
     assert scripts['aerial-manip-bringup'] == 'aerial_manip_ros.nodes.bringup:main'
     assert scripts['aerial-manip-urdf'] == 'aerial_manip_ros.nodes.urdf_tool:main'
-    for node in NODE_CONFIG_CLASSES:
-        assert scripts[node] == f'aerial_manip_ros.nodes.{node}_node:main'
+    for node in NODE_CONFIG_CLASSES:  # through the entry (its early stop handler), to main
+        assert scripts[node] == f'aerial_manip_ros.entry:{node}'
+        assert entry.SCRIPTS[node] == f'aerial_manip_ros.nodes.{node}_node'
+        assert callable(importlib.import_module(entry.SCRIPTS[node]).main)
     for target in scripts.values():
         module, _, function = target.partition(':')
         assert callable(getattr(importlib.import_module(module), function)), target

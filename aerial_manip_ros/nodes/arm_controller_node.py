@@ -125,6 +125,8 @@ class ArmControllerNode(HardwareNode):
         cfg: ArmControllerNodeConfig = self.params.config
         self._wait_for_port(cfg.bus.port, cfg.port_wait_s)
         for attempt in range(1, cfg.startup_attempts + 1):
+            self.activity = (f"opening the bus on {cfg.bus.port!r} and checking the servos "
+                             f"(attempt {attempt} of {cfg.startup_attempts})")
             runner = Xm430BusRunner(Xm430Bus(cfg.bus), cfg.rate_hz, command_timeout_s=None,
                                     control=self._control, on_cycle=self._publish)
             self.runner = runner  # from now on: a stop signal meanwhile, and close() stops it
@@ -137,6 +139,8 @@ class ArmControllerNode(HardwareNode):
                     raise TransitionRefused(f"arm bus start-up failed {attempt} times, last: "
                                             f"{err}") from None
                 self.get_logger().warning(f"arm bus start-up failed ({err}): again in 1 s")
+                self.activity = (f"waiting 1 s to open the bus on {cfg.bus.port!r} again "
+                                 f"(attempt {attempt} failed: {err})")
                 time.sleep(1.0)
         with self._lock:
             self.controller = ArmController(self.params.config.controller)
@@ -147,6 +151,7 @@ class ArmControllerNode(HardwareNode):
         with self._lock:
             self._hold, self._holding_since = None, None
             self._tau = np.zeros(len(self.names))
+        self.activity = f"turning the torque on (bus {self.params.config.bus.port!r})"
         try:
             self._require_runner().activate()
         except Xm430BusError as err:
@@ -174,9 +179,12 @@ class ArmControllerNode(HardwareNode):
             raise TransitionRefused("the bus is not open (configure first)")
         return self.runner
 
-    @staticmethod
-    def _wait_for_port(port: str, wait_s: float) -> None:
+    def _wait_for_port(self, port: str, wait_s: float) -> None:
+        """Until ``port`` exists (a USB device plugged in late, the twin's pty link), at most
+        ``wait_s``; TransitionRefused then."""
         deadline = time.monotonic() + wait_s
+        if not os.path.exists(port):  # said by run_node if a stop cuts the wait short
+            self.activity = f"waiting for bus.port {port!r} (does not exist yet)"
         while not os.path.exists(port):
             if time.monotonic() > deadline:
                 raise TransitionRefused(f"bus.port {port!r} does not exist (waited {wait_s} s)")
@@ -272,5 +280,7 @@ def main(args=None) -> int:
     return run_node("arm_controller", ArmControllerNode, args)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # python -m: the stop signals recorded from here (see ..entry)
+    from ..entry import run_main
+
+    raise SystemExit(run_main(main))

@@ -44,6 +44,7 @@ from rclpy.qos import (
 )
 from rclpy.signals import SignalHandlerOptions
 
+from .. import entry
 from ..core.errors import ConfigError
 from ..core.params import param
 
@@ -348,15 +349,25 @@ def install_stop_signals(raise_interrupt: bool = True) -> None:
     when the process was started with SIGINT ignored (a background job); from then on both are
     ignored while the process stops, and at its exit. The request raises KeyboardInterrupt in
     the main thread while ``raise_interrupt`` (see :func:`stop_signals_raise`);
-    :func:`spin_until_shutdown` returns on it either way."""
+    :func:`spin_until_shutdown` returns on it either way.
+
+    These handlers take over from the early one of the console scripts
+    (:mod:`aerial_manip_ros.entry`): a signal it recorded — one that arrived while the node's
+    modules were being imported — counts as a stop already requested (with
+    ``raise_interrupt``, KeyboardInterrupt is raised here at once)."""
     global _ignore_at_exit_registered
+    if not _ignore_at_exit_registered:  # first: a KeyboardInterrupt below must not skip it
+        atexit.register(_ignore_stop_signals_at_exit)
+        _ignore_at_exit_registered = True
     _stop_requested.clear()
     stop_signals_raise(raise_interrupt)
     for signum in _STOP_SIGNALS:
         signal.signal(signum, _interrupt)
-    if not _ignore_at_exit_registered:
-        atexit.register(_ignore_stop_signals_at_exit)
-        _ignore_at_exit_registered = True
+    # after the handlers are ours: a signal from now on is _interrupt's, one before was recorded
+    if entry.take_early_stop() is not None and not _stop_requested.is_set():
+        _stop_requested.set()
+        if raise_interrupt:
+            raise KeyboardInterrupt
 
 
 def stop_signals_raise(raise_interrupt: bool) -> None:
@@ -384,45 +395,64 @@ def init_process(args: Sequence[str] | None = None) -> None:
 
 
 def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
-    """Init rclpy, build the node, spin until Ctrl-C/SIGTERM, close it, shut down.
+    """Install the stop signals, init rclpy, build the node, spin until Ctrl-C/SIGTERM, close
+    it, shut down.
 
     A :class:`HardwareNode` whose ``autostart`` parameter is true is configured, then
     activated, before the spinning starts (see :func:`autostart`); with it false the node
     waits unconfigured for its lifecycle services (``ros2 lifecycle set <node> configure``).
 
-    Returns the exit status: 0 after a clean stop, 1 when it cannot start (a transition of the
+    A stop signal ends the process with status 0 whenever it arrives, without a traceback,
+    after the safe shutdown of what was already opened (the later signals are ignored):
+
+    * before the node is built — while the console script imported the modules (recorded by
+      :mod:`aerial_manip_ros.entry`) or during ``rclpy.init`` — nothing is built;
+    * while the node is built, the build completes (a constructor that starts threads or opens
+      devices is never left half-made), then the node is closed without starting;
+    * during the autostart, the transition under way is cut short (the configure may wait
+      seconds for a device), the node's ``close()`` makes safe what it had opened, and the
+      line ``[<name>] stopped during start-up: <what it was doing>`` goes to stderr (see
+      :attr:`HardwareNode.activity`);
+    * while spinning, or in the clean-up, the clean-up runs to its end.
+
+    Returns the exit status: 0 after a stop, 1 when it cannot start (a transition of the
     autostart refused: the one line ``[<name>] cannot start: <reason>`` on stderr), 2 when the
     parameters are invalid.
     """
     from .ros_params import ParamBinding  # (ros_params imports this module)
 
+    # a stop only sets the request, except during the autostart (_autostart_or_stop): never a
+    # KeyboardInterrupt in the middle of rclpy.init, a constructor or the clean-up
+    install_stop_signals(raise_interrupt=False)
+    if stop_requested():  # while the modules were imported: nothing opened yet
+        return 0
     try:
-        init_process(args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RCLError as err:  # a params file that does not exist or does not parse, …
         reason = str(err).split(", at ")[0]
         print(f"[{name}] cannot start: {reason}", file=sys.stderr, flush=True)
         return 2 if "param" in reason.lower() else 1
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)  # as init_process
     forward_python_logging(rclpy.logging.get_logger(name))
     node = None
     code = 0
     try:
-        node = factory()
-        forward_python_logging(node.get_logger())
-        process: ProcessConfig = ParamBinding(node, ProcessConfig).config
-        if isinstance(node, HardwareNode) and node.autostart:
-            autostart(node)
-        executor = make_executor(process.executor)
-        executor.add_node(node)
-        stop_signals_raise(False)
-        spin_until_shutdown(executor)
+        if not stop_requested():
+            node = factory()
+            forward_python_logging(node.get_logger())
+            process: ProcessConfig = ParamBinding(node, ProcessConfig).config
+            if isinstance(node, HardwareNode) and node.autostart and not stop_requested():
+                _autostart_or_stop(name, node)
+            if not stop_requested():
+                executor = make_executor(process.executor)
+                executor.add_node(node)
+                spin_until_shutdown(executor)
     except ConfigError as err:
         print(f"[{name}] invalid parameter: {err}", file=sys.stderr, flush=True)
         code = 2
     except NodeStartupError as err:
         print(f"[{name}] cannot start: {err}", file=sys.stderr, flush=True)
         code = 1
-    except KeyboardInterrupt:  # a stop signal while the node was being built
-        pass
     finally:
         if node is not None:
             close = getattr(node, "close", None)
@@ -433,6 +463,24 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
     return code
 
 
+def _autostart_or_stop(name: str, node: HardwareNode) -> None:
+    """:func:`autostart`, cut short by a stop signal: the one stretch of :func:`run_node`
+    where a stop raises KeyboardInterrupt in the main thread (a configure may wait seconds for
+    a device, in Python code); a stop prints what the start-up was doing. NodeStartupError as
+    :func:`autostart`."""
+    try:
+        try:
+            stop_signals_raise(True)
+            if stop_requested():  # it arrived before raising was on
+                raise KeyboardInterrupt
+            autostart(node)
+        finally:
+            stop_signals_raise(False)
+    except KeyboardInterrupt:  # (at most one per process: only the first signal raises)
+        print(f"[{name}] stopped during start-up: {node.activity or 'starting'}",
+              file=sys.stderr, flush=True)
+
+
 class TransitionRefused(Exception):
     """A lifecycle transition of a :class:`HardwareNode` cannot be made; the message is the
     reason (naming the offending parameter or device)."""
@@ -440,6 +488,11 @@ class TransitionRefused(Exception):
 
 PRIMARY_STATES = ("unconfigured", "inactive", "active", "finalized")
 """The lifecycle's primary states (lifecycle_msgs/State labels)."""
+
+_ACTIVITIES = {"configure": "configuring", "activate": "activating",
+               "deactivate": "deactivating", "cleanup": "cleaning up",
+               "shutdown": "shutting down"}
+"""A transition under way, in words (:attr:`HardwareNode.activity` before its hook says more)."""
 
 
 class HardwareNode(LifecycleNode):
@@ -466,6 +519,10 @@ class HardwareNode(LifecycleNode):
         self.lifecycle_state = "unconfigured"
         self.failure: str | None = None
         self.log_refusals = True  # off while run_node's autostart prints the reason itself
+        self.activity: str | None = None
+        """What the transition under way is doing now, in words (``configuring``; a hook says
+        more: ``waiting for bus.port '/dev/ttyACM0' (does not exist yet)``); None between
+        transitions. run_node prints it when a stop signal cuts the autostart short."""
 
     @property
     def autostart(self) -> bool:
@@ -515,6 +572,7 @@ class HardwareNode(LifecycleNode):
 
     def _transition(self, name: str, hook: Callable[[], None], target: str
                     ) -> TransitionCallbackReturn:
+        self.activity = _ACTIVITIES.get(name, name)  # the hook may say more
         try:
             hook()
         except TransitionRefused as err:
@@ -522,9 +580,9 @@ class HardwareNode(LifecycleNode):
         except Exception as err:  # a driver's surprise: refused, never a traceback
             reason = f"{name} failed: {err!r}"
         else:
-            self.lifecycle_state, self.failure = target, None
+            self.lifecycle_state, self.failure, self.activity = target, None, None
             return TransitionCallbackReturn.SUCCESS
-        self.failure = reason
+        self.failure, self.activity = reason, None
         if self.log_refusals:
             self.get_logger().error(f"{name} refused: {reason}")
         if name == "configure":

@@ -1,10 +1,10 @@
 """Start the whole graph as separate processes, as a launch file would, without ``launch``.
 
-:class:`Graph` starts each node (``python -m aerial_manip_ros.nodes.<node>``, the module behind
-each console script) with ``--ros-args --params-file`` for every parameter file, a namespace,
-and its output in ``<out>/logs/<node>.log``; :meth:`Graph.stop` sends SIGINT (Ctrl-C, the clean
-shutdown of every node), then SIGTERM, then SIGKILL to any process still running — to the twin
-last.
+:class:`Graph` starts each node as its console script does (``python -m aerial_manip_ros.entry
+<script>``: a stop signal counts from the first instant) with ``--ros-args --params-file`` for
+every parameter file, a namespace, and its output in ``<out>/logs/<node>.log``;
+:meth:`Graph.stop` sends SIGINT (Ctrl-C, the clean shutdown of every node), then SIGTERM, then
+SIGKILL to any process still running — to the twin last.
 
 A parameter file with a ``twin`` section brings the twin up first; such a graph is local, so the
 MAVLink port and the bus pseudo-terminal are moved to a free loopback port and a path in the run
@@ -33,9 +33,8 @@ from .ros_params import ParamBinding
 NODES = ("twin", "mocap", "arm_controller", "reference", "uav_controller")
 """Start order: the hardware (or its twin) first, the consumers of its streams after."""
 
-MODULES = {**{n: f"aerial_manip_ros.nodes.{n}_node" for n in NODES},
-           "recorder": "aerial_manip_ros.bags.recorder"}
-"""The module behind each node's console script."""
+SCRIPTS = {**{n: n for n in NODES}, "recorder": "aerial-manip-record"}
+"""Each node's console script (:data:`aerial_manip_ros.entry.SCRIPTS`)."""
 
 
 def node_sections(params: dict, node: str, namespace: str = "") -> dict:
@@ -147,7 +146,7 @@ class Graph:
     def command(self, node: str, extra_files: list[Path] = (), name: str | None = None
                 ) -> list[str]:
         """The command line of ``node`` (renamed to ``name`` if given)."""
-        args = [sys.executable, "-m", MODULES[node], "--ros-args"]
+        args = [sys.executable, "-m", "aerial_manip_ros.entry", SCRIPTS[node], "--ros-args"]
         for path in [*self.run_files, *extra_files]:
             args += ["--params-file", str(path)]
         if self.namespace:

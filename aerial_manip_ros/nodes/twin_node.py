@@ -98,6 +98,10 @@ class TwinNodeConfig:
                             description="stiffness of the arm's stand before torque-on")
     stand_kd: float = param(0.4, units="N·m·s/rad", min=0.0, read_only=True,
                             description="damping of the arm's stand")
+    stop_grace_s: float = param(1.0, units="s", min=0.0, max=10.0, read_only=True, description=(
+        "on a stop (Ctrl-C, SIGTERM), keep the bus and PX4's link served, the physics running, "
+        "up to this long while a client still talks (the arm controller turning its torque "
+        "off on the same Ctrl-C), then close; 0: close at once"))
     plant: PlantConfig = section(PlantConfig)
     mocap: MocapSimConfig = section(MocapSimConfig)
     px4: Px4EmulatorConfig = section(Px4EmulatorConfig)
@@ -108,6 +112,12 @@ class TwinNodeConfig:
     def __post_init__(self) -> None:
         ids = [s.servo_id for s in self.servos]
         require(len(set(ids)) == len(ids), "servos", ids, "servo ids must be unique")
+
+
+STOP_QUIET_S = 0.25
+"""How long the clients must have sent nothing for the stop's grace to end early (the arm's bus
+cycles at 100 Hz, the flight controller's setpoints at 50 Hz and more)."""
+_GRACE_POLL_S = 0.02
 
 
 def small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
@@ -250,6 +260,44 @@ class TwinNode(Node):
 
     # -- diagnostics and shutdown --------------------------------------------------------------
 
+    def _traffic(self) -> tuple[int, ...]:
+        """Counts of what the clients sent: bus instruction packets, MAVLink messages."""
+        px4 = self.px4.status()
+        return (self.dxl.status().packets_received, px4.setpoints_received,
+                px4.odometry_received, px4.gcs_heartbeats, px4.commands_received)
+
+    def serve_grace(self, grace_s: float) -> float:
+        """Keep everything running (the emulators answering, the physics stepping) until the
+        clients have been quiet for :data:`STOP_QUIET_S`, at most ``grace_s``; the time it
+        took (s).
+
+        The twin stands in for hardware that does not vanish on a Ctrl-C: the one that
+        reaches the whole process group of ``ros2 launch`` also makes the arm controller turn
+        its torque off, over the bus, at that very moment — and PX4 would still listen to the
+        flight controller. A quiet bus (the clients gone, or stopped before the twin, as the
+        bring-up does) ends the grace within :data:`STOP_QUIET_S`. Then the torques the twin
+        closes the bus with: a warning if a servo's is still on."""
+        if grace_s <= 0.0:
+            return 0.0
+        t0 = time.monotonic()
+        deadline = t0 + grace_s
+        seen, quiet_since = self._traffic(), t0
+        while (now := time.monotonic()) < deadline and now - quiet_since < STOP_QUIET_S:
+            time.sleep(_GRACE_POLL_S)
+            traffic = self._traffic()
+            if traffic != seen:
+                seen, quiet_since = traffic, time.monotonic()
+        took = time.monotonic() - t0
+        on = [key for key, servo in self.dxl.status().servos.items() if servo.torque_enabled]
+        if on:
+            self.get_logger().warning(f"stopping after {took:.2f} s of grace, the torque still "
+                                      f"on at servo(s) {on}: the arm goes limp")
+        else:
+            self.get_logger().info(f"stopping after {took:.2f} s of grace: every servo's "
+                                   f"torque off")
+        return took
+
+
     def _diagnostics(self):
         failures = []
         for what in (self.twin, self.px4, self.dxl):
@@ -272,6 +320,9 @@ class TwinNode(Node):
         return [physics, mocap, px4_status]
 
     def close(self) -> None:
+        """Stop: after the grace of :meth:`serve_grace`, the MOCAP stream, the emulators and
+        the physics; the port's link removed."""
+        self.serve_grace(self.params.config.stop_grace_s)
         self._stop.set()
         with self._cv:
             self._cv.notify_all()
@@ -289,5 +340,7 @@ def main(args=None) -> int:
     return run_node("twin", TwinNode, args)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # python -m: the stop signals recorded from here (see ..entry)
+    from ..entry import run_main
+
+    raise SystemExit(run_main(main))

@@ -572,5 +572,7 @@ def main(args=None) -> int:
     return run_node("uav_controller", UavControllerNode, args)
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # python -m: the stop signals recorded from here (see ..entry)
+    from ..entry import run_main
+
+    raise SystemExit(run_main(main))
