@@ -404,13 +404,16 @@ else
     kill -INT -- "-$rig_pid" 2>/dev/null || true
     wait_exit "$rig_pid" 15 || kill -KILL -- "-$rig_pid" 2>/dev/null || true
   fi
+  # one clear line per controller: why it cannot start, or — stopped by the launch's shutdown
+  # while still waiting for its device — what it was waiting for
   for n in arm_controller uav_controller; do
-    lines=$(grep -E "^\[$n(-[0-9]+)?\] .*cannot start" "$rig_log" || true)
+    lines=$(grep -E "^\[$n(-[0-9]+)?\] .*(cannot start|stopped during start-up)" "$rig_log" \
+      || true)
     count=$(grep -c . <<<"$lines" || true)
     if ((count == 1)); then
       pass "h.cannot_start $n" "$(sed 's/^ *//' <<<"$lines")"
     else
-      fail "h.cannot_start $n" "$count 'cannot start' lines (expected one)"
+      fail "h.cannot_start $n" "$count 'cannot start' / 'stopped during start-up' lines (expected one)"
       grep -E "\[$n(-[0-9]+)?\]" "$rig_log" | head -8 | sed 's/^/    | /' || true
     fi
   done
