@@ -379,18 +379,8 @@ class Xm430Bus:
                         break
                 now = time.monotonic()
                 for j in self._joints:
-                    data = replies.data.get(j.id)
-                    if data is None:
-                        raise Xm430BusError(
-                            f"{j.label}: no valid reply to the sync read of Present Current/"
-                            f"Velocity/Position before Torque Enable: "
-                            f"{replies.missing.get(j.id)}", servo_id=j.id)
-                    self._update(j, data, now)
-                    lo, hi = j.cfg.limits_rad
-                    if not lo <= j.eta_rad <= hi:
-                        raise Xm430BusError(
-                            f"{j.label}: η = {j.eta_rad:.3f} rad, outside the safety limits "
-                            f"[{lo}, {hi}] rad: torque left off", servo_id=j.id)
+                    self._update(j, self._reply_of(j, replies, "before Torque Enable"), now)
+                    self._require_within_limits(j, "", "torque left off")
                 for j in self._joints:
                     self._enable(j)
             except OSError as err:  # serial.SerialException included
@@ -533,22 +523,32 @@ class Xm430Bus:
         replies = self._read_feedback(joints, fast=False)
         now = time.monotonic()
         for j in joints:
-            data = replies.data.get(j.id)
-            if data is None:
-                raise Xm430BusError(
-                    f"{j.label}: no valid reply to the sync read of Present Current/Velocity/"
-                    f"Position ({FEEDBACK_START}–{FEEDBACK_START + FEEDBACK_LENGTH - 1}): "
-                    f"{replies.missing.get(j.id)}", servo_id=j.id)
+            data = self._reply_of(j, replies, f"({FEEDBACK_START}–"
+                                              f"{FEEDBACK_START + FEEDBACK_LENGTH - 1})")
             ticks = to_signed(int.from_bytes(data[6:10], "little"), 32)
             j.ticks = ticks
             j.zero_ticks = nearest_turn_zero(ticks, j.cfg.zero_offset_ticks)
             self._update(j, data, now)
-            lo, hi = j.cfg.limits_rad
-            if not lo <= j.eta_rad <= hi:
-                raise Xm430BusError(
-                    f"{j.label}: η = {j.eta_rad:.3f} rad at start-up, outside the safety limits "
-                    f"[{lo}, {hi}] rad: move the joint into them, or check zero_offset_ticks and "
-                    f"direction", servo_id=j.id)
+            self._require_within_limits(j, " at start-up", "move the joint into them, or check "
+                                                           "zero_offset_ticks and direction")
+
+    @staticmethod
+    def _reply_of(j: _Joint, replies, when: str) -> bytes:
+        """``j``'s data in a sync read of its feedback; Xm430BusError naming why it has none."""
+        data = replies.data.get(j.id)
+        if data is None:
+            raise Xm430BusError(f"{j.label}: no valid reply to the sync read of Present Current/"
+                                f"Velocity/Position {when}: {replies.missing.get(j.id)}",
+                                servo_id=j.id)
+        return data
+
+    @staticmethod
+    def _require_within_limits(j: _Joint, when: str, advice: str) -> None:
+        """Xm430BusError unless ``j``'s position is within its safety limits."""
+        lo, hi = j.cfg.limits_rad
+        if not lo <= j.eta_rad <= hi:
+            raise Xm430BusError(f"{j.label}: η = {j.eta_rad:.3f} rad{when}, outside the safety "
+                                f"limits [{lo}, {hi}] rad: {advice}", servo_id=j.id)
 
     def _probe_fast(self) -> bool:
         if not self._sdk_fast:

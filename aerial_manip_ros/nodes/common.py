@@ -387,8 +387,14 @@ def init_process(args: Sequence[str] | None = None) -> None:
     """Init rclpy for a process of the graph: the stop signals are this module's alone (rclpy's
     own handlers, restored at its shutdown, would let a late second Ctrl-C kill the process
     in its clean-up)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     install_stop_signals()
+    init_rclpy(args)
+
+
+def init_rclpy(args: Sequence[str] | None = None) -> None:
+    """``rclpy.init`` without rclpy's signal handlers (see :func:`init_process`); raises
+    RCLError for bad ROS arguments (a params file that does not exist or parse)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     # a thread woken for a deadline (a 200 Hz sender, the bus cycle) gets the GIL within
     # 0.5 ms instead of Python's default 5 ms
     sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
@@ -427,12 +433,11 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
     if stop_requested():  # while the modules were imported: nothing opened yet
         return 0
     try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        init_rclpy(args)
     except RCLError as err:  # a params file that does not exist or does not parse, …
         reason = str(err).split(", at ")[0]
         print(f"[{name}] cannot start: {reason}", file=sys.stderr, flush=True)
         return 2 if "param" in reason.lower() else 1
-    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)  # as init_process
     forward_python_logging(rclpy.logging.get_logger(name))
     node = None
     code = 0
@@ -485,9 +490,6 @@ class TransitionRefused(Exception):
     """A lifecycle transition of a :class:`HardwareNode` cannot be made; the message is the
     reason (naming the offending parameter or device)."""
 
-
-PRIMARY_STATES = ("unconfigured", "inactive", "active", "finalized")
-"""The lifecycle's primary states (lifecycle_msgs/State labels)."""
 
 _ACTIVITIES = {"configure": "configuring", "activate": "activating",
                "deactivate": "deactivating", "cleanup": "cleaning up",
