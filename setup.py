@@ -44,6 +44,7 @@ setup(
             'aerial-manip-report = aerial_manip_ros.bags.report:main',
             'aerial-manip-evaluate = aerial_manip_ros.bags.evaluator:main',
             'aerial-manip-urdf = aerial_manip_ros.nodes.urdf_tool:main',
+            'aerial-manip-faults = aerial_manip_ros.faults.cli:main',
         ],
     },
 )
