@@ -22,7 +22,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 
 .DEFAULT_GOAL := $(STAMP)
-.PHONY: demo test test-fast bench colcon-check jazzy-check clean distclean
+.PHONY: demo test test-fast faults bench colcon-check jazzy-check clean distclean
 
 # Editable install: code edits apply at once. PEP 660 editable installs leave out setup.py's
 # data_files, so the rule indexes the package in the venv itself, its share/ linked to the
@@ -55,6 +55,11 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+# The fault campaign: every fault of the README's failsafe table injected into the twin; one row
+# per fault, the wall time, a verdict; exits 1 unless every fault was handled as designed.
+faults: $(STAMP)
+	$(VENV)/bin/aerial-manip-faults --out $(RESULTS)/faults $(FAULTS_ARGS)
 
 bench: $(STAMP)
 	$(PY) bench/bench_control_step.py

@@ -114,3 +114,12 @@ class MissionTrajectory:
         acc = np.array([-r * (sa * a_ddot + ca * a_dot * a_dot),
                         r * (ca * a_ddot - sa * a_dot * a_dot), 0.0])
         return p, v, acc
+
+
+def rest_to_rest(t_s: float, duration_s: float, start: np.ndarray, end: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position, rate and acceleration at ``t_s`` of the :func:`quintic` move from ``start`` to
+    ``end`` in ``duration_s``: at rest at both ends, held at ``end`` after it."""
+    s, ds, dds = quintic(t_s / duration_s)
+    delta = end - start
+    return start + s * delta, ds / duration_s * delta, dds / duration_s ** 2 * delta

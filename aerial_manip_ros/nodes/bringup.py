@@ -159,7 +159,7 @@ def _event(name: str, values: dict[str, Any]) -> str | None:
     if name.endswith("arm_controller: bus") and values["level"] >= ERROR:
         return f"arm bus: {values['message']}"
     if name.endswith("uav_controller: controller") and values["message"].startswith(
-            "failsafe"):
+            ("failsafe", "pilot")):
         return f"UAV controller {values['message']}"
     return None
 

@@ -19,6 +19,14 @@ While the odometry or the joint states are older than ``state_timeout_s`` (node 
 hold (their reference timeouts) and ``arm`` is refused, rather than a reference integrated
 against a stopped bus or a lost MOCAP.
 
+Landing: when the UAV controller's ``flight_state`` (std_msgs/String, latched) becomes
+``stowing``, ``landing``, ``pilot`` or ``killed``, the arm reference leaves the NSB and moves the
+arm to ``stow.joints_rad`` in ``stow.duration_s`` (a quintic: zero rate and acceleration at
+both ends), from the joints where they are, with or without odometry; the UAV reference holds
+the measured position at rest (where the UAV controller, or PX4, holds it). The arm stays
+stowed through ``idle``; ``resuming``, ``armed`` or ``flying`` hand it back to the NSB, restarted
+from the measured state. The UAV controller waits ``land_stow_s`` before AUTO.LAND.
+
 Odometry, joint states and the UAV and arm references are handled as CDR bytes (:mod:`.cdr`),
 never as Python messages.
 """
@@ -34,7 +42,7 @@ from geometry_msgs.msg import Point, PointStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import ColorRGBA, Header
+from std_msgs.msg import ColorRGBA, Header, String
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -43,7 +51,7 @@ from ..core.nsb import NsbConfig, NsbGenerator
 from ..core.params import param, require, section
 from ..core.rig import RigConfig, RigModel
 from ..core.rotations import R_to_euler_zxy, quat_to_R
-from ..core.trajectory import MissionConfig, MissionTrajectory
+from ..core.trajectory import MissionConfig, MissionTrajectory, rest_to_rest
 from .cdr import (
     decode_joint_state,
     decode_odometry,
@@ -93,6 +101,24 @@ class EeReferenceConfig:
                              description="topic source: an older reference is held at rest")
 
 
+STOW_STATES = ("stowing", "landing", "pilot", "killed")
+"""Flight states (of the UAV controller's ``flight_state``) in which the arm is stowed."""
+
+NSB_STATES = ("armed", "flying", "resuming")
+"""Flight states that hand the arm back to the NSB."""
+
+
+@dataclass(frozen=True)
+class StowConfig:
+    """The arm's pose for landing and the move there."""
+
+    joints_rad: tuple[float, ...] = param((0.0, 0.5, 1.0), units="rad", description=(
+        "joint angles of the stowed arm, clear of the ground and the skids (default: the "
+        "twin's folded stand pose)"))
+    duration_s: float = param(1.5, units="s", positive=True, max=10.0,
+                              description="time to move there (quintic profile)")
+
+
 @dataclass(frozen=True)
 class ReferenceNodeConfig:
     rate_hz: float = param(100.0, units="Hz", min=50.0, max=500.0, read_only=True,
@@ -104,10 +130,18 @@ class ReferenceNodeConfig:
     ee_reference: EeReferenceConfig = section(EeReferenceConfig)
     rig: RigConfig = section(RigConfig)
     nsb: NsbConfig = section(NsbConfig)
+    stow: StowConfig = section(StowConfig, "the arm stowed for landing")
 
     def __post_init__(self) -> None:
-        require(bool(self.rig.arm.joints), "rig.arm.joints", self.rig.arm.joints,
-                "the arm needs at least one joint")
+        joints = self.rig.arm.joints
+        require(bool(joints), "rig.arm.joints", joints, "the arm needs at least one joint")
+        require(len(self.stow.joints_rad) == len(joints), "stow.joints_rad",
+                list(self.stow.joints_rad), f"needs one angle per joint ({len(joints)})")
+        for j, eta in zip(joints, self.stow.joints_rad, strict=True):
+            if j.limits_rad is not None:
+                require(j.limits_rad[0] <= eta <= j.limits_rad[1], "stow.joints_rad",
+                        list(self.stow.joints_rad), f"{j.name} = {eta} is outside its limits "
+                                                    f"{list(j.limits_rad)} (rig.arm.joints)")
 
 
 def load_mission(cfg: EeReferenceConfig) -> MissionConfig:
@@ -163,6 +197,11 @@ class ReferenceNode(Node):
         self.create_subscription(JointState, "joint_states", self._on_joints, SENSOR_QOS,
                                  raw=True)
         self.create_subscription(Header, "mission/start", self._on_start, LATCHED_QOS)
+        self.create_subscription(String, "flight_state", self._on_flight_state, LATCHED_QOS)
+        self._flight_state = ""
+        self._stow: tuple[float | None, np.ndarray | None] | None = None  # (t0, η0) stowing
+        self._restart_nsb = False  # the NSB restarts from the measured state at its next step
+        self._last_eta_d: np.ndarray | None = None
         if cfg.ee_reference.source == "topic":
             self.create_subscription(MultiDOFJointTrajectory, "reference/ee", self._on_ee,
                                      COMMAND_QOS)
@@ -211,6 +250,39 @@ class ReferenceNode(Node):
             self._mission_start_s = stamp_to_s(msg.stamp)
         self.get_logger().info(f"mission started ({self.mission.duration_s:.1f} s)")
 
+    def _on_flight_state(self, msg: String) -> None:
+        state = msg.data
+        with self._lock:
+            self._flight_state = state
+            if state in STOW_STATES and self._stow is None:
+                self._stow = (None, None)  # started at the next tick, from the joints then
+                self.get_logger().info(f"flight state {state}: stowing the arm "
+                                       f"({list(self.params.config.stow.joints_rad)} rad)")
+            elif state in NSB_STATES and self._stow is not None:
+                self._stow = None
+                self._restart_nsb = True
+                self.get_logger().info(f"flight state {state}: the arm back to the NSB")
+
+    def _stow_tick(self, now: float, odom: OdometrySample | None, joints) -> None:
+        """(stowing) The arm reference along the quintic to the stow pose; the UAV reference
+        at rest where the UAV is."""
+        cfg = self.params.config.stow
+        t0, eta0 = self._stow
+        if t0 is None:
+            eta0 = (joints[1] if joints is not None else self._last_eta_d
+                    if self._last_eta_d is not None else np.array(cfg.joints_rad))
+            t0, eta0 = now, np.array(eta0, dtype=float)
+            self._stow = (t0, eta0)
+        eta, eta_dot, eta_ddot = rest_to_rest(now - t0, cfg.duration_s, eta0,
+                                         np.array(cfg.joints_rad))
+        self._arm_pub.publish(encode_joint_reference(JointReference(
+            now, self.names, eta, eta_dot, eta_ddot)))
+        if odom is not None and now - odom.stamp_s <= self.params.config.state_timeout_s:
+            psi = R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))[2]
+            self._uav_pub.publish(encode_point_reference(PointReference(
+                now, odom.p_W_B, np.zeros(3), np.zeros(3), psi, 0.0, 0.0), "base_link"))
+        self._rate.tick()
+
     # -- the NSB step --------------------------------------------------------------------------
 
     def _ee_reference(self, now: float) -> tuple[np.ndarray, np.ndarray]:
@@ -238,9 +310,12 @@ class ReferenceNode(Node):
     def _tick(self) -> None:
         self._take_state()
         odom, joints = self._odom, self._joints
+        now = ros_now_s(self)
+        if self._stow is not None:
+            self._stow_tick(now, odom, joints)
+            return
         if odom is None or joints is None:
             return
-        now = ros_now_s(self)
         # a step on a stale state would integrate the reference against a vehicle or an arm
         # that is not where the state says (a stopped bus: the arm's rates never happen, and
         # the UAV reference drifts to make up for them): no reference at all, so that the
@@ -264,6 +339,9 @@ class ReferenceNode(Node):
             if self._hold_W_E is None:
                 self._hold_W_E = self.rig.fk(q)
                 self.nsb.reset(q)
+            elif self._restart_nsb:
+                self.nsb.reset(q)
+            self._restart_nsb = False
             p_ed, v_ed = self._ee_reference(now)
         ref = self.nsb.step(self._dt, q, p_ed, v_ed)
         self._uav_pub.publish(encode_point_reference(PointReference(
@@ -271,6 +349,7 @@ class ReferenceNode(Node):
             "base_link"))
         self._arm_pub.publish(encode_joint_reference(JointReference(
             now, self.names, ref.eta_d, ref.eta_dot_d, ref.eta_ddot_d)))
+        self._last_eta_d = ref.eta_d
         self._rate.tick()
         if self._rate.count % 2 == 0:  # for the report, which samples at 50 Hz
             ee = self._ee_msg
@@ -333,7 +412,9 @@ class ReferenceNode(Node):
         stale = self._stale(now)
         started = self._mission_start_s is not None
         never = [k for k in stale if math.isinf(ages[k])]
-        if stale:
+        if self._stow is not None:
+            level, message = OK, f"arm stowed for flight state {self._flight_state}"
+        elif stale:
             level = ERROR if started else WARN
             message = (f"waiting for {', '.join(never)}" if never else
                        f"not stepping: {', '.join(stale)} over {self.params.config.state_timeout_s}"

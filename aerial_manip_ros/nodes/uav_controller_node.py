@@ -5,13 +5,28 @@ reference, runs :class:`~aerial_manip_ros.core.uav_control.UavPositionController
 22) and hands the attitude + thrust setpoint to the PX4 link (MAVLink SET_ATTITUDE_TARGET; PX4
 closes the attitude loop). Odometry is also forwarded to PX4's EKF2 (ODOMETRY, VISION).
 
-Flight states: ``idle`` (streaming a level, zero-thrust setpoint so that PX4 can enter
-OFFBOARD) → ``armed`` (service ``arm``) → ``flying`` (service ``start_mission``; publishes the
-mission start on ``mission/start``) → ``landing`` (service ``land``, or odometry older than
-``odometry_timeout_s`` in flight: PX4's AUTO.LAND takes over) → ``idle`` once PX4 reports
-disarmed; ``killed`` (service ``kill``: motors stopped at once) is final.
+Flight states, published on ``flight_state`` (std_msgs/String, latched) at every change:
 
-``arm`` is refused unless the odometry is fresh, the reference valid and fresh and PX4 alive.
+- ``idle``: streaming a level, zero-thrust setpoint so that PX4 can enter OFFBOARD — only while
+  PX4 is heard and reports disarmed (a controller restarted under a flying vehicle never sends
+  it a zero thrust);
+- ``armed`` (service ``arm``) → ``flying`` (service ``start_mission``; publishes the mission start
+  on ``mission/start``);
+- ``stowing`` (service ``land`` in flight): the UAV holds where it was while the reference node
+  stows the arm (``land_stow_s``), then ``landing``: PX4's AUTO.LAND (also at once when the
+  odometry is older than ``odometry_timeout_s`` in flight: the failsafe) → ``idle`` once PX4
+  reports disarmed;
+- ``pilot``: PX4 left OFFBOARD while we flew (a pilot's RC mode switch, PX4's own failsafe, a
+  ground station of its own) or reports armed when we did not arm it (this node restarted in
+  flight): no setpoint is streamed (PX4 ignores them outside OFFBOARD, and a stream would let an
+  RC switch back to OFFBOARD hand the vehicle to a controller that stopped flying it); the
+  ground station re-engages only when asked: ``resume`` (fresh odometry, a reference within
+  0.5 m: the setpoints stream for the offboard hand-shake, then OFFBOARD → ``flying``), or
+  ``land``; → ``idle`` once PX4 reports disarmed;
+- ``killed`` (service ``kill``: motors stopped at once) is final.
+
+``arm`` is refused unless the odometry is fresh, the reference valid and fresh and PX4 alive and
+disarmed.
 Publishes, every ``log_every_n_ticks`` ticks, the setpoint it sent: ``setpoint/attitude``
 (QuaternionStamped, FLU body in ENU world) and ``setpoint/thrust`` (WrenchStamped, force.z =
 collective thrust in N); and ``estimates`` (Float64MultiArray, labels in
@@ -47,7 +62,7 @@ import numpy as np
 from geometry_msgs.msg import QuaternionStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -95,6 +110,9 @@ class UavControllerNodeConfig:
                                           description="arming needs odometry younger than this")
     reference_timeout_s: float = param(0.1, units="s", positive=True, max=1.0,
                                        description="an older reference is held (zero rates)")
+    max_reference_error_m: float = param(1.0, units="m", positive=True, max=10.0, description=(
+        "a UAV reference farther than this from the vehicle (its odometry) is refused and "
+        "reported; the last one holds (a reference that jumps)"))
     log_every_n_ticks: int = param(4, min=1, max=100,
                                    description="publish setpoint/* every n-th tick (4: 50 Hz) "
                                                "and estimates every 5n-th")
@@ -105,6 +123,9 @@ class UavControllerNodeConfig:
                                                "link.sender_realtime_priority do not apply)")
     forward_mocap: bool = param(True, read_only=True,
                                 description="forward odometry to PX4's EKF2 (ODOMETRY)")
+    land_stow_s: float = param(2.0, units="s", min=0.0, max=10.0, description=(
+        "on `land` in flight, hold position this long while the reference node stows the arm "
+        "(flight_state 'stowing'), then AUTO.LAND (0: land at once)"))
     controller: UavControlConfig = section(UavControlConfig)
     link: Px4LinkConfig = section(Px4LinkConfig)
 
@@ -113,18 +134,29 @@ class FlightState(enum.Enum):
     IDLE = "idle"
     ARMED = "armed"
     FLYING = "flying"
+    STOWING = "stowing"
     LANDING = "landing"
+    PILOT = "pilot"
+    RESUMING = "resuming"
     KILLED = "killed"
 
 
 ESTIMATE_LABELS = ("m_hat_kg", "Fq_hat_x_N", "Fq_hat_y_N", "Fq_hat_z_N")
 
 
-COMMANDS = ("arm", "start_mission", "land")
+COMMANDS = ("arm", "start_mission", "land", "resume")
 """The services that block (PX4's hand-shakes), on the helper node, named under this one."""
 
-IN_FLIGHT = (FlightState.ARMED, FlightState.FLYING, FlightState.LANDING)
-"""Flight states in which the setpoint stream must not stop (deactivate is refused)."""
+IN_FLIGHT = (FlightState.ARMED, FlightState.FLYING, FlightState.STOWING, FlightState.LANDING,
+             FlightState.PILOT, FlightState.RESUMING)
+"""Flight states in which the node must not stop (deactivate is refused)."""
+
+OURS = (FlightState.ARMED, FlightState.FLYING, FlightState.STOWING, FlightState.RESUMING)
+"""Flight states in which this node flies the vehicle: PX4 must be in OFFBOARD (once the
+hand-shake is over), or the pilot has it."""
+
+STREAMING = (FlightState.FLYING, FlightState.STOWING, FlightState.RESUMING)
+"""Flight states whose setpoints come from the position loop."""
 
 
 class UavControllerNode(HardwareNode):
@@ -133,7 +165,8 @@ class UavControllerNode(HardwareNode):
         :meth:`configure_hardware`."""
         super().__init__("uav_controller", **node_options)
         self.params = ParamBinding(self, UavControllerNodeConfig, live=(
-            "controller", "odometry_timeout_s", "arm_max_odometry_age_s", "reference_timeout_s"),
+            "controller", "odometry_timeout_s", "arm_max_odometry_age_s", "reference_timeout_s",
+            "max_reference_error_m"),
             on_change=self._reconfigure)
         self.params.check_undeclared()
         cfg: UavControllerNodeConfig = self.params.config
@@ -141,6 +174,7 @@ class UavControllerNode(HardwareNode):
         self.link: Px4Link | None = None  # from configure to cleanup
         self._lock = threading.Lock()
         self.state = FlightState.IDLE
+        self._state_why = ""  # what made the state change last
         self._arming = False  # an arm hand-shake under way: deactivate waits for its end
         self._stop = threading.Event()
         self._loop: threading.Thread | None = None  # while active
@@ -152,6 +186,7 @@ class UavControllerNode(HardwareNode):
         self._euler_zxy = np.zeros(3)
         self._ticks = 0
         self._late_ticks = 0
+        self._refused_refs = 0
         self._error = ("", -math.inf)  # (what went wrong, ROS time)
         self._dt = 1.0 / cfg.rate_hz
 
@@ -172,6 +207,9 @@ class UavControllerNode(HardwareNode):
                                                         size=len(ESTIMATE_LABELS),
                                                         stride=len(ESTIMATE_LABELS))]
         self._start_pub = self.create_publisher(Header, "mission/start", LATCHED_QOS)
+        self._state_pub = self.create_publisher(String, "flight_state", LATCHED_QOS)
+        self._hold: PointReference | None = None  # (stowing) where the UAV holds
+        self._mode_changes = -1  # the link's count when the loop last looked at PX4's mode
         # arm and land block (the offboard hand-shake takes seconds): they live on a node of
         # their own, in a thread of their own, so odometry keeps flowing meanwhile (not renamed
         # by a `__node:=` remap meant for this node: no global arguments), named under this
@@ -181,12 +219,26 @@ class UavControllerNode(HardwareNode):
         self._commands = Node(f"{self.get_name()}_commands", namespace=self.get_namespace(),
                               start_parameter_services=False, use_global_arguments=False)
         here = self.get_fully_qualified_name()
-        for name, handler in zip(COMMANDS, (self._srv_arm, self._srv_start, self._srv_land),
-                                 strict=True):
+        for name, handler in zip(COMMANDS, (self._srv_arm, self._srv_start, self._srv_land,
+                                            self._srv_resume), strict=True):
             self._commands.create_service(Trigger, f"{here}/{name}", handler)
         self.create_service(Trigger, "~/kill", self._srv_kill)
         self._commands_spin = SpinThread(self._commands, name="uav_commands")
         Diagnostics(self, self._diagnostics)
+        self._publish_state()
+
+    def _set_state(self, state: FlightState, why: str = "") -> None:
+        """(lock held) The flight state, published and logged when it changes."""
+        if state == self.state:
+            return
+        old, self.state = self.state, state
+        self._state_why = why
+        self.get_logger().info(f"flight state {old.value} -> {state.value}"
+                               + (f": {why}" if why else ""))
+        self._publish_state()
+
+    def _publish_state(self) -> None:
+        self._state_pub.publish(String(data=self.state.value))
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -197,7 +249,7 @@ class UavControllerNode(HardwareNode):
         link = Px4Link(cfg.link, caller_sends=True)  # each tick sends its setpoint
         with self._lock:
             self.link = link  # from now on: a stop signal meanwhile, and close() stops it
-            self.state = FlightState.IDLE
+            self._set_state(FlightState.IDLE, "link opened")
         try:
             link.start()
         except Px4LinkError as err:
@@ -296,6 +348,15 @@ class UavControllerNode(HardwareNode):
         if ref is None:
             self._report("UAV reference malformed, with a missing or non-finite point ignored")
             return
+        odom = self._odom
+        if odom is not None:
+            error = float(np.linalg.norm(ref.p_W - odom.p_W_B))
+            limit = self.params.config.max_reference_error_m
+            if error > limit:
+                self._report(f"UAV reference {error:.2f} m from the vehicle refused "
+                             f"(max_reference_error_m {limit} m); the last one holds")
+                self._refused_refs += 1
+                return
         self._ref = ref
 
     # -- the loop ------------------------------------------------------------------------------
@@ -328,32 +389,71 @@ class UavControllerNode(HardwareNode):
     def _tick(self) -> None:
         now = ros_now_s(self)
         self._ticks += 1
+        link = self.link
+        armed, mode, alive = link.flight_mode()
         with self._lock:
+            self._supervise(armed, mode, alive)
             state = self.state
             odom = self._odom
-            if state == FlightState.FLYING and \
+            if state in (FlightState.FLYING, FlightState.STOWING) and \
                     self._odometry_age(now) > self.params.config.odometry_timeout_s:
                 self._failsafe_land(f"odometry {self._odometry_age(now):.2f} s old in flight")
                 return
-            if state in (FlightState.LANDING, FlightState.KILLED):
-                if state == FlightState.LANDING and not self.link.state().armed:
-                    self.state = FlightState.IDLE
-                    self.get_logger().info("landed and disarmed: idle")
+            if state == FlightState.RESUMING and \
+                    self._odometry_age(now) > self.params.config.odometry_timeout_s:
+                self._set_state(FlightState.PILOT, "odometry lost while resuming")
                 return
-            if state != FlightState.FLYING or odom is None:
+            if state == FlightState.IDLE and alive and (not armed or self._arming) or \
+                    state == FlightState.ARMED:
                 self._send_idle(now, odom)
                 return
-            ref = self._reference(now)
+            if state not in STREAMING or odom is None:
+                return  # landing, pilot, killed: PX4 flies; idle while PX4 is unheard or armed
+            ref = self._hold if state == FlightState.STOWING else self._reference(now)
+            if ref is None:
+                return
             age = max(0.0, now - odom.stamp_s)
             p = odom.p_W_B + odom.v_W_B * age  # the newest sample predicted to now
             cmd = self.controller.step(self._dt, p, odom.v_W_B, self._euler(odom), ref.p_W,
                                        ref.v_W, ref.a_W, ref.psi)
         q = R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, cmd.yaw_d))
-        if not self.link.set_attitude_setpoint(q, cmd.thrust_N,
-                                               ros_to_monotonic_s(self, odom.stamp_s)):
+        if not link.set_attitude_setpoint(q, cmd.thrust_N,
+                                          ros_to_monotonic_s(self, odom.stamp_s)):
             self._report("the link refused a non-finite setpoint; the last one holds")
             return
         self._publish_setpoint(now, q, cmd.thrust_N)
+
+    def _supervise(self, armed: bool, mode: str, alive: bool) -> None:
+        """(lock held) Follow what PX4 reports: OFFBOARD left or a disarm that was not ours
+        (pilot, PX4's failsafe), landed, armed without us (this node restarted in flight).
+        Nothing while PX4 is unheard (its mode is not known; the setpoints keep streaming, as
+        a downlink-only loss leaves PX4 flying them)."""
+        if not alive or self._arming:
+            return
+        state = self.state
+        if state in (FlightState.ARMED, FlightState.FLYING, FlightState.STOWING):
+            if not armed:
+                self._set_state(FlightState.IDLE, "PX4 disarmed (not by this node)")
+                self._report(f"PX4 disarmed in state {state.value}", log=True)
+            elif mode != "OFFBOARD":
+                self._pilot(f"PX4 left OFFBOARD for {mode} (a pilot's mode switch or PX4's "
+                            f"failsafe)")
+        elif state == FlightState.LANDING:
+            if not armed:
+                self._set_state(FlightState.IDLE, "landed and disarmed")
+            elif mode not in ("AUTO.LAND", "OFFBOARD"):  # OFFBOARD: the switch under way
+                self._pilot(f"PX4 left AUTO.LAND for {mode} while landing")
+        elif state == FlightState.PILOT:
+            if not armed:
+                self._set_state(FlightState.IDLE, "PX4 disarmed: idle")
+        elif state == FlightState.IDLE and armed:
+            self._pilot(f"PX4 armed in {mode} without this node (restarted in flight?)")
+
+    def _pilot(self, why: str) -> None:
+        """(lock held) PX4 (or its pilot) has the vehicle: stop streaming, say so."""
+        self._set_state(FlightState.PILOT, why)
+        self._report(f"{why}: setpoints stopped; `resume` re-engages, `land` lands",
+                     log=True)
 
     def _send_idle(self, now: float, odom: OdometrySample | None) -> None:
         """Level attitude at the current yaw, zero thrust: keeps the stream up for OFFBOARD."""
@@ -385,8 +485,9 @@ class UavControllerNode(HardwareNode):
             self._est_pub.publish(self._est_msg)
 
     def _failsafe_land(self, reason: str) -> None:
-        """(lock held) Hand the vehicle to PX4's AUTO.LAND."""
-        self.state = FlightState.LANDING
+        """(lock held) Hand the vehicle to PX4's AUTO.LAND (the reference node stows the arm
+        meanwhile: flight_state 'landing')."""
+        self._set_state(FlightState.LANDING, reason)
         self._report(f"failsafe: {reason}: landing", log=True)
         threading.Thread(target=self._land_quietly, args=(self.link, self.link.kills),
                          daemon=True).start()
@@ -409,14 +510,22 @@ class UavControllerNode(HardwareNode):
         return None
 
     def _refusal(self, now: float) -> str | None:
-        cfg = self.params.config
         inactive = self._inactive()
         if inactive is not None:
             return inactive
         if self.state != FlightState.IDLE:
             return f"cannot arm in state {self.state.value}"
-        if not self.link.state().link_alive:
+        armed, mode, alive = self.link.flight_mode()
+        if not alive:
             return "no heartbeat from PX4"
+        if armed:
+            return f"PX4 is armed already (in {mode})"
+        return self._fresh_state_refusal(now)
+
+    def _fresh_state_refusal(self, now: float) -> str | None:
+        """(lock held) Why the state is not good enough to take the vehicle: stale odometry,
+        a missing, stale or distant reference."""
+        cfg = self.params.config
         age = self._odometry_age(now)
         if age > cfg.arm_max_odometry_age_s:
             return (f"odometry is not fresh ({age:.3f} s old, limit "
@@ -449,7 +558,7 @@ class UavControllerNode(HardwareNode):
             if refusal is None and self.state != FlightState.IDLE:  # a kill came at the end
                 refusal = f"armed, but the state is {self.state.value} now"
             if refusal is None:
-                self.state = FlightState.ARMED
+                self._set_state(FlightState.ARMED, "armed in OFFBOARD")
         if refusal is not None:
             self.get_logger().error(f"arm refused: {refusal}")
             response.success, response.message = False, refusal
@@ -468,7 +577,7 @@ class UavControllerNode(HardwareNode):
                 response.success = False
                 response.message = f"start_mission needs state armed (now {self.state.value})"
                 return response
-            self.state = FlightState.FLYING
+            self._set_state(FlightState.FLYING, "mission started")
         header = Header(stamp=self.get_clock().now().to_msg(), frame_id=WORLD_FRAME)
         self._start_pub.publish(header)
         response.success, response.message = True, "mission started"
@@ -476,6 +585,9 @@ class UavControllerNode(HardwareNode):
 
     def _srv_land(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
+        """In flight: hold position ``land_stow_s`` while the arm stows (flight_state
+        'stowing'), then AUTO.LAND; otherwise AUTO.LAND at once."""
+        cfg: UavControllerNodeConfig = self.params.config
         with self._lock:
             inactive = self._inactive()
             if inactive is not None:
@@ -484,20 +596,79 @@ class UavControllerNode(HardwareNode):
             if self.state == FlightState.KILLED:
                 response.success, response.message = False, "cannot land in state killed"
                 return response
+            if self.state == FlightState.LANDING:
+                response.success, response.message = True, "AUTO.LAND (already landing)"
+                return response
             link = self.link
             kills = link.kills  # a kill from now on aborts the mode switch
+            stow = self.state in (FlightState.FLYING, FlightState.RESUMING) and \
+                cfg.land_stow_s > 0.0 and self._odom is not None
+            if stow:
+                odom = self._odom
+                yaw = self._euler(odom)[2] if self._ref is None else self._ref.psi
+                self._hold = PointReference(odom.stamp_s, odom.p_W_B.copy(), np.zeros(3),
+                                            np.zeros(3), yaw)
+                self._set_state(FlightState.STOWING, f"holding {cfg.land_stow_s} s while the "
+                                                     f"arm stows, then AUTO.LAND")
+        if stow:
+            deadline = time.monotonic() + cfg.land_stow_s
+            while time.monotonic() < deadline and self.state == FlightState.STOWING:
+                time.sleep(0.02)
+            with self._lock:
+                if self.state != FlightState.STOWING:  # a kill, a failsafe, the pilot
+                    response.success = self.state == FlightState.LANDING
+                    response.message = f"land: state {self.state.value} while stowing"
+                    return response
         try:
             link.land(kills)
         except Px4Aborted as err:
             response.success, response.message = False, str(err)
             return response
         except Px4LinkError as err:
+            with self._lock:
+                if self.state == FlightState.STOWING:
+                    self._set_state(FlightState.FLYING, "AUTO.LAND refused: flying on")
             response.success, response.message = False, f"PX4 refused: {err}"
             return response
         with self._lock:
             if self.state != FlightState.KILLED:
-                self.state = FlightState.LANDING
-        response.success, response.message = True, "AUTO.LAND"
+                self._set_state(FlightState.LANDING, "AUTO.LAND")
+        response.success = True
+        response.message = "arm stowed, AUTO.LAND" if stow else "AUTO.LAND"
+        return response
+
+    def _srv_resume(self, request: Trigger.Request, response: Trigger.Response
+                    ) -> Trigger.Response:
+        """Re-engage after PX4 left OFFBOARD (state pilot): with fresh odometry and a
+        reference within 0.5 m, stream the position loop's setpoints for the offboard
+        hand-shake, then OFFBOARD → flying. PX4 ignores the stream until the switch."""
+        with self._lock:
+            refusal = self._inactive()
+            if refusal is None and self.state != FlightState.PILOT:
+                refusal = f"resume needs state pilot (now {self.state.value})"
+            if refusal is None:
+                refusal = self._fresh_state_refusal(ros_now_s(self))
+            if refusal is None:
+                link = self.link
+                kills = link.kills
+                self._set_state(FlightState.RESUMING, "resume asked: streaming for OFFBOARD")
+        if refusal is None:
+            try:
+                link.start_offboard(kills)
+            except Px4LinkError as err:
+                refusal = f"PX4 refused: {err}"
+            with self._lock:
+                if refusal is None and self.state == FlightState.RESUMING:
+                    self._set_state(FlightState.FLYING, "re-engaged in OFFBOARD")
+                elif self.state == FlightState.RESUMING:
+                    self._set_state(FlightState.PILOT, f"resume failed: {refusal}")
+                elif refusal is None:
+                    refusal = f"OFFBOARD, but the state is {self.state.value} now"
+        if refusal is not None:
+            self.get_logger().error(f"resume refused: {refusal}")
+            response.success, response.message = False, refusal
+            return response
+        response.success, response.message = True, "re-engaged in OFFBOARD"
         return response
 
     def _srv_kill(self, request: Trigger.Request, response: Trigger.Response
@@ -509,7 +680,7 @@ class UavControllerNode(HardwareNode):
                 response.message = (f"no link to PX4: {self.get_name()} is "
                                     f"{self.lifecycle_state}")
                 return response
-            self.state = FlightState.KILLED
+            self._set_state(FlightState.KILLED, "kill")
         try:
             link.kill()
         except Px4LinkError as err:
@@ -534,6 +705,8 @@ class UavControllerNode(HardwareNode):
             level, message = ERROR, error
         elif lifecycle != "active":
             level, message = max(level, WARN), lifecycle
+        elif self.state in (FlightState.PILOT, FlightState.RESUMING, FlightState.KILLED):
+            level, message = max(level, WARN), f"{self.state.value}: {self._state_why}"
         else:
             message = self.state.value
         controller = status("controller", level, message, lifecycle=lifecycle,
@@ -550,12 +723,25 @@ class UavControllerNode(HardwareNode):
         ages = np.array(link.setpoint_ages())  # every setpoint computed from a sample
         values = {"lifecycle": lifecycle, "mode": ls.mode, "armed": ls.armed,
                   "setpoints_sent": ls.setpoints_sent, "loop_late_ticks": self._late_ticks,
-                  "setpoints_rejected": ls.setpoints_rejected}
+                  "setpoints_rejected": ls.setpoints_rejected,
+                  "references_refused": self._refused_refs}
+        battery = ls.battery
+        if battery.remaining_pct is not None:
+            values["battery_pct"] = battery.remaining_pct
+        if battery.voltage_V is not None:
+            values["battery_V"] = battery.voltage_V
         if ages.size:
             p50, p99 = (1e3 * np.percentile(ages, (50, 99))).tolist()
             values["sample_age_p50_ms"], values["sample_age_p99_ms"] = p50, p99
-        px4 = status("px4_link", OK if ls.link_alive else ERROR, ls.link_reason or ls.mode,
-                     hardware_id=url, **values)
+        if ls.statustexts:
+            values["last_statustext"] = ls.statustexts[-1].text
+        if not ls.link_alive:
+            level, message = ERROR, ls.link_reason or "no autopilot"
+        elif ls.battery_low:
+            level, message = WARN, f"battery low ({battery.remaining_pct} %): {ls.mode}"
+        else:
+            level, message = OK, ls.link_reason or ls.mode
+        px4 = status("px4_link", level, message, hardware_id=url, **values)
         return [controller, px4]
 
     def close(self) -> None:

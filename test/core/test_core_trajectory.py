@@ -143,3 +143,24 @@ def test_mission_does_not_alias_the_initial_position():
     traj = MissionTrajectory(MissionConfig(), p0)
     p0[:] = 99.0
     np.testing.assert_allclose(traj.sample(0.0)[0], P_E0)
+
+
+def test_rest_to_rest_is_a_quintic_at_rest_at_both_ends_and_its_rates_match_finite_differences():
+    from aerial_manip_ros.core.trajectory import rest_to_rest
+
+    start, end, T = np.array([0.0, 0.5, -1.0]), np.array([0.3, 0.9, 1.0]), 1.5
+    p0, v0, a0 = rest_to_rest(0.0, T, start, end)
+    p1, v1, a1 = rest_to_rest(T, T, start, end)
+    np.testing.assert_allclose(p0, start)
+    np.testing.assert_allclose(p1, end)
+    for v in (v0, a0, v1, a1):
+        np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    h = 1e-6
+    for t in np.linspace(0.05, T - 0.05, 13):
+        p, v, a = rest_to_rest(t, T, start, end)
+        pp, vp, _ = rest_to_rest(t + h, T, start, end)
+        pm, vm, _ = rest_to_rest(t - h, T, start, end)
+        np.testing.assert_allclose(v, (pp - pm) / (2 * h), atol=1e-6)
+        np.testing.assert_allclose(a, (vp - vm) / (2 * h), atol=1e-5)
+        assert np.all((p - start) * (end - start) >= 0)  # never behind the start
+    np.testing.assert_allclose(rest_to_rest(2 * T, T, start, end)[0], end)  # held after

@@ -33,7 +33,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Header
+from std_msgs.msg import Header, String
 from std_srvs.srv import SetBool, Trigger
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
@@ -336,6 +336,57 @@ def test_reference_holds_the_current_state_then_the_mission_takes_off(ros, spin)
             f"EE reference z {point(ee[-1])[2]:.3f} m, held at {hold[2]:.3f} m"
 
 
+def test_reference_stows_the_arm_for_landing_then_hands_it_back_to_the_nsb(ros, spin):
+    """flight_state landing: the arm reference leaves the NSB along a rest-to-rest quintic to
+    stow.joints_rad (also with the odometry gone), the UAV reference at rest where the UAV is;
+    flying again: the NSB, restarted from the measured state."""
+    stow = [0.1, 0.9, 1.4]
+    ros({"stow": {"joints_rad": stow, "duration_s": 0.5}, **OBSTACLES}, "reference")
+    with closing(ReferenceNode()) as node, closing(Node("probe")) as probe:
+        stream_state(probe, P_B, yaw_quat(YAW), ETA0)
+        uav = record(probe, MultiDOFJointTrajectory, "reference/uav")
+        arm = record(probe, JointTrajectory, "reference/arm")
+        state_pub = probe.create_publisher(String, "flight_state", LATCHED_QOS)
+        nodes = [node, probe]
+        assert spin(nodes, lambda: len(arm) >= 5, 5.0)
+        state_pub.publish(String(data="landing"))
+        assert spin(nodes, lambda: node._stow is not None and node._stow[0] is not None, 2.0)
+        t0 = node._stow[0]
+        del arm[:], uav[:]
+        assert spin(nodes, lambda: len(arm) >= 80, 3.0)
+        stamps = [stamp_to_s(m.header.stamp) - t0 for m in arm]
+        eta = np.array([m.points[0].positions for m in arm])
+        eta_dot = np.array([m.points[0].velocities for m in arm])
+        np.testing.assert_allclose(eta[-1], stow, atol=1e-9)  # there after 0.5 s, and held
+        np.testing.assert_allclose(eta_dot[-1], 0.0, atol=1e-9)
+        moving = [i for i, t in enumerate(stamps) if 0.05 < t < 0.45]
+        assert moving and all(np.all(np.abs(eta_dot[i]) > 0) for i in moving)
+        # monotone from where the joints were to the stow angles, never past them
+        for j in range(3):
+            lo, hi = sorted((ETA0[j], stow[j]))
+            assert np.all((eta[:, j] >= lo - 1e-9) & (eta[:, j] <= hi + 1e-9))
+        for msg in uav[:5]:
+            ref = from_point_reference(msg)
+            np.testing.assert_allclose(ref.p_W, P_B, atol=1e-9)
+            np.testing.assert_allclose(ref.v_W, 0.0, atol=1e-12)
+        state_pub.publish(String(data="flying"))
+        assert spin(nodes, lambda: node._stow is None, 2.0)
+        del arm[:]
+        assert spin(nodes, lambda: len(arm) >= 5, 2.0)
+        np.testing.assert_allclose(arm[-1].points[0].positions, ETA0, atol=0.05)
+
+
+def test_reference_stows_the_arm_without_odometry_or_joint_states(ros, spin):
+    ros({"stow": {"duration_s": 0.3}}, "reference")
+    with closing(ReferenceNode()) as node, closing(Node("probe")) as probe:
+        arm = record(probe, JointTrajectory, "reference/arm")
+        state_pub = probe.create_publisher(String, "flight_state", LATCHED_QOS)
+        state_pub.publish(String(data="pilot"))
+        assert spin([node, probe], lambda: len(arm) >= 40, 3.0)  # no odometry, no joints
+        np.testing.assert_allclose(arm[-1].points[0].positions,
+                                   node.params.config.stow.joints_rad, atol=1e-9)
+
+
 def test_reference_moves_toward_an_ee_reference_on_the_topic(ros, spin):
     ros({"ee_reference": {"source": "topic"}}, "reference")
     with closing(ReferenceNode()) as node, closing(Node("probe")) as probe:
@@ -636,9 +687,12 @@ def test_twin_node_streams_mocap_links_the_bus_and_cuts_mocap_on_request(ros, sp
      {"port_wait_s": 0.0, "controller": {"k9": [1.0, 1.0], "k10": [1.0, 1.0],
                                          "I_eta_hat0_kgm2": [0.02, 0.02]}}, "controller.k9"),
     (ReferenceNode, "reference", {"ee_reference": {"case": "nonexistent"}}, "ee_reference.case"),
+    (ReferenceNode, "reference", {"stow": {"joints_rad": [0.0, 3.0, 0.0]}}, "stow.joints_rad"),
+    (ReferenceNode, "reference", {"stow": {"joints_rad": [0.0, 0.5]}}, "stow.joints_rad"),
     (UavControllerNode, "uav_controller", {"controller": {"k99": 1.0}}, "controller.k99"),
     (TwinNode, "twin", {"mocap": {"latency_s": 2.0}}, "mocap.latency_s"),
-], ids=["mocap", "arm_controller", "reference", "uav_controller", "twin"])
+], ids=["mocap", "arm_controller", "reference", "stow_limits", "stow_length", "uav_controller",
+      "twin"])
 def test_an_invalid_parameter_stops_construction_naming_it(ros, factory, name, params, key):
     ros(params, name)
     node = None
