@@ -45,6 +45,7 @@ setup(
             'aerial-manip-evaluate = aerial_manip_ros.bags.evaluator:main',
             'aerial-manip-urdf = aerial_manip_ros.nodes.urdf_tool:main',
             'aerial-manip-faults = aerial_manip_ros.faults.cli:main',
+            'aerial-manip-check-params = aerial_manip_ros.nodes.check_params:main',
         ],
     },
 )

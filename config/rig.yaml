@@ -41,6 +41,9 @@
           obstacles:
             names: [post]
             post: {center_m: [0.5, 0.0, 1.5], activation_distance_m: 0.9, safety_distance_m: 0.6}
+    stow:                       # the arm for landing (flight_state stowing/landing/pilot): folded
+      joints_rad: [0.0, 0.5, 1.0]  # forward over the skids, as it stands on the ground
+      duration_s: 1.5
 
 # UAV position loop (eqs. 15-19, 22) at 200 Hz, attitude + thrust setpoints to PX4 over MAVLink.
 /**/uav_controller:
@@ -49,7 +52,8 @@
     # SCHED_FIFO for the 200 Hz loop and the MAVLink sender: give the user an rtprio limit
     # (e.g. `@realtime - rtprio 60` in /etc/security/limits.d/); refused -> a warning only
     realtime_priority: 50
-    odometry_timeout_s: 0.1     # odometry older than this in flight: PX4 AUTO.LAND
+    odometry_timeout_s: 0.3     # odometry older than this in flight: PX4 AUTO.LAND (a 0.2 s
+                                # MOCAP dropout rides through on the prediction p + v·age)
     arm_max_odometry_age_s: 0.05
     reference_timeout_s: 0.1
     controller:                 # Section V: k1 = k2 = 1, γ_m = 0.1, γ_Fq = 0.01, m̂(0) = 3.1

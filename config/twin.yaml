@@ -60,6 +60,9 @@
           obstacles:
             names: [post]
             post: {center_m: [0.5, 0.0, 1.5], activation_distance_m: 0.9, safety_distance_m: 0.6}
+    stow:                       # the arm for landing (flight_state stowing/landing/pilot): folded
+      joints_rad: [0.0, 0.5, 1.0]  # forward over the skids, as it stands on the ground
+      duration_s: 1.5
 
 /**/uav_controller:
   ros__parameters:

@@ -658,8 +658,10 @@ def test_rig_has_the_section_v_gains_and_the_rig_timeouts(rclpy_context):
     assert uav.controller.gamma_m == 0.1
     assert uav.controller.gamma_Fq == (0.01, 0.01, 0.0)
     assert uav.controller.m_hat0_kg == 3.1
+    # odometry 0.3 s old in flight lands: a 0.2 s MOCAP dropout rides through (issue 12)
     assert (uav.odometry_timeout_s, uav.arm_max_odometry_age_s, uav.reference_timeout_s) == (
-        0.1, 0.05, 0.1)
+        0.3, 0.05, 0.1)
+    assert reference.stow.joints_rad == (0.0, 0.5, 1.0)  # the arm folded for landing
     assert uav.link.url.startswith('/dev/ttyUSB') and uav.link.url.endswith(':921600')
     arm = _node_config('arm_controller', files)
     assert arm.reference_timeout_s == 0.1

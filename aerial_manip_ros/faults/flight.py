@@ -49,9 +49,9 @@ from ..nodes.common import (
     init_process,
     resolve_config_path,
 )
-from ..nodes.graph import Graph
+from ..nodes.graph import Graph, node_config
 from ..nodes.msgs import PointReference
-from ..nodes.reference_node import StowConfig
+from ..nodes.reference_node import ReferenceNodeConfig
 from .base import CaseContext, Outcome
 
 FLIGHT_TIMEOUT_S = 240.0
@@ -75,6 +75,8 @@ class Flight:
         self.graph = Graph(files, workdir)
         self.graph.start()
         self.monitor = FaultMonitor()
+        stow = node_config(ReferenceNodeConfig, "reference", files).stow.joints_rad
+        self.monitor.stow_rad = list(stow) if stow is not None else []
         self.spinner = SpinThread(self.monitor, name="fault_monitor")
         self.killed: set[str] = set()
         self.notes: list[str] = []
@@ -187,8 +189,8 @@ class Flight:
         landed = self.px4().get("armed") == "False"
         eta = self.monitor.joints()
         stow = self.monitor.stow_rad
-        stowed = eta is not None and all(abs(a - b) <= STOW_TOLERANCE_RAD
-                                         for a, b in zip(eta, stow, strict=True))
+        stowed = eta is not None and len(stow) == len(eta) and all(
+            abs(a - b) <= STOW_TOLERANCE_RAD for a, b in zip(eta, stow, strict=True))
         return {"land": None if answer is None else answer.message, "landed": landed,
                 "landed_after_s": time.monotonic() - t0,
                 "eta_at_touchdown": None if eta is None else [round(e, 3) for e in eta],
@@ -251,7 +253,7 @@ class FaultMonitor(Monitor):
         self.flight_states: list[tuple[float, str]] = []
         self._z = math.nan
         self._eta: list[float] | None = None
-        self.stow_rad = list(StowConfig().joints_rad)
+        self.stow_rad: list[float] = []  # the reference's stow.joints_rad (Flight sets it)
         self.create_subscription(String, "flight_state", self._on_state, LATCHED_QOS)
         self.create_subscription(Odometry, "twin/odom_truth", self._on_truth, SENSOR_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joints, SENSOR_QOS)

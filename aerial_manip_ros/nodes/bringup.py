@@ -40,6 +40,7 @@ from ..bags.report import report
 from ..core.errors import ConfigError
 from ..core.trajectory import MissionTrajectory
 from .arm_controller_node import ArmControllerNodeConfig
+from .check_params import check_files
 from .common import (
     DIAGNOSTICS_TOPIC,
     ERROR,
@@ -339,6 +340,11 @@ def main(argv: list[str] | None = None) -> int:
         uav_cfg: UavControllerNodeConfig = node_config(UavControllerNodeConfig,
                                                        "uav_controller", files, args.namespace)
         graph = Graph(files, out, args.namespace)
+        problems = check_files(graph.run_files, graph.namespace)
+        if problems:  # between nodes: each one alone would have started
+            for problem in problems:
+                print(f"aerial-manip-bringup: {problem}", file=sys.stderr)
+            return 2
         nominal = nominal_rates_hz(graph, files, args.namespace, ref_cfg, uav_cfg)
         print(f"starting {', '.join(graph.nodes)} (logs in {out / 'logs'})")
         graph.start()

@@ -413,6 +413,8 @@ def refuse_duplicate(node: Node, wait_s: float = DUPLICATE_CHECK_S) -> None:
     me = (node.get_name(), node.get_namespace())
     deadline = time.monotonic() + wait_s
     while True:
+        if not node.context.ok():  # the node finished its work in its constructor (a player)
+            return
         count = sum(1 for entry in node.get_node_names_and_namespaces() if entry == me)
         if count > 1:
             raise NodeStartupError(f"a node named {node.get_fully_qualified_name()} is already "

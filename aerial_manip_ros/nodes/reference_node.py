@@ -46,6 +46,7 @@ from std_msgs.msg import ColorRGBA, Header, String
 from trajectory_msgs.msg import JointTrajectory, MultiDOFJointTrajectory
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ..core.config_checks import OBSTACLES, start_clear_of_obstacles
 from ..core.errors import ConfigError
 from ..core.nsb import NsbConfig, NsbGenerator
 from ..core.params import param, require, section
@@ -112,9 +113,9 @@ NSB_STATES = ("armed", "flying", "resuming")
 class StowConfig:
     """The arm's pose for landing and the move there."""
 
-    joints_rad: tuple[float, ...] = param((0.0, 0.5, 1.0), units="rad", description=(
-        "joint angles of the stowed arm, clear of the ground and the skids (default: the "
-        "twin's folded stand pose)"))
+    joints_rad: tuple[float, ...] | None = param(None, units="rad", description=(
+        "joint angles of the stowed arm, clear of the ground and the skids (config/rig.yaml: "
+        "the folded stand pose); null: the joints held where they are at landing"))
     duration_s: float = param(1.5, units="s", positive=True, max=10.0,
                               description="time to move there (quintic profile)")
 
@@ -135,9 +136,12 @@ class ReferenceNodeConfig:
     def __post_init__(self) -> None:
         joints = self.rig.arm.joints
         require(bool(joints), "rig.arm.joints", joints, "the arm needs at least one joint")
-        require(len(self.stow.joints_rad) == len(joints), "stow.joints_rad",
-                list(self.stow.joints_rad), f"needs one angle per joint ({len(joints)})")
-        for j, eta in zip(joints, self.stow.joints_rad, strict=True):
+        stow = self.stow.joints_rad
+        if stow is None:
+            return
+        require(len(stow) == len(joints), "stow.joints_rad", list(stow),
+                f"needs one angle per joint ({len(joints)})")
+        for j, eta in zip(joints, stow, strict=True):
             if j.limits_rad is not None:
                 require(j.limits_rad[0] <= eta <= j.limits_rad[1], "stow.joints_rad",
                         list(self.stow.joints_rad), f"{j.name} = {eta} is outside its limits "
@@ -246,6 +250,13 @@ class ReferenceNode(Node):
             if self.mission_config is None or self._mission_start_s is not None or \
                     self._hold_W_E is None:
                 return
+            problems = start_clear_of_obstacles(
+                self._odom.p_W_B, self.params.config.nsb.subtasks.obstacle_avoidance.obstacles,
+                self.params.entry_names(OBSTACLES),
+                start_what="the UAV's position at the mission start")
+            if problems:
+                self.get_logger().error(f"mission refused: {problems[0]}")
+                return
             self.mission = MissionTrajectory(self.mission_config, self._hold_W_E)
             self._mission_start_s = stamp_to_s(msg.stamp)
         self.get_logger().info(f"mission started ({self.mission.duration_s:.1f} s)")
@@ -256,8 +267,9 @@ class ReferenceNode(Node):
             self._flight_state = state
             if state in STOW_STATES and self._stow is None:
                 self._stow = (None, None)  # started at the next tick, from the joints then
+                stow = self.params.config.stow.joints_rad
                 self.get_logger().info(f"flight state {state}: stowing the arm "
-                                       f"({list(self.params.config.stow.joints_rad)} rad)")
+                                       f"({'where it is' if stow is None else list(stow)} rad)")
             elif state in NSB_STATES and self._stow is not None:
                 self._stow = None
                 self._restart_nsb = True
@@ -269,12 +281,18 @@ class ReferenceNode(Node):
         cfg = self.params.config.stow
         t0, eta0 = self._stow
         if t0 is None:
-            eta0 = (joints[1] if joints is not None else self._last_eta_d
-                    if self._last_eta_d is not None else np.array(cfg.joints_rad))
+            if joints is not None:  # from where the joints are
+                eta0 = joints[1]
+            elif self._last_eta_d is not None:  # no joint states: from the last reference
+                eta0 = self._last_eta_d
+            elif cfg.joints_rad is not None:
+                eta0 = np.array(cfg.joints_rad)
+            else:  # nothing known of the arm, nowhere to go: nothing to publish
+                return
             t0, eta0 = now, np.array(eta0, dtype=float)
             self._stow = (t0, eta0)
-        eta, eta_dot, eta_ddot = rest_to_rest(now - t0, cfg.duration_s, eta0,
-                                         np.array(cfg.joints_rad))
+        target = eta0 if cfg.joints_rad is None else np.array(cfg.joints_rad)
+        eta, eta_dot, eta_ddot = rest_to_rest(now - t0, cfg.duration_s, eta0, target)
         self._arm_pub.publish(encode_joint_reference(JointReference(
             now, self.names, eta, eta_dot, eta_ddot)))
         if odom is not None and now - odom.stamp_s <= self.params.config.state_timeout_s:

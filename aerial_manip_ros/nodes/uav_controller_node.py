@@ -104,7 +104,7 @@ class UavControllerNodeConfig:
                            description="position loop rate")
     gravity_m_s2: float = param(9.81, units="m/s²", positive=True, read_only=True,
                                 description="gravity")
-    odometry_timeout_s: float = param(0.1, units="s", positive=True, max=1.0,
+    odometry_timeout_s: float = param(0.3, units="s", positive=True, max=1.0,
                                       description="odometry older than this in flight: land")
     arm_max_odometry_age_s: float = param(0.05, units="s", positive=True, max=1.0,
                                           description="arming needs odometry younger than this")
@@ -452,8 +452,8 @@ class UavControllerNode(HardwareNode):
     def _pilot(self, why: str) -> None:
         """(lock held) PX4 (or its pilot) has the vehicle: stop streaming, say so."""
         self._set_state(FlightState.PILOT, why)
-        self._report(f"{why}: setpoints stopped; `resume` re-engages, `land` lands",
-                     log=True)
+        self.get_logger().warning(f"{why}: setpoints stopped; `resume` re-engages, `land` "
+                                  f"lands")
 
     def _send_idle(self, now: float, odom: OdometrySample | None) -> None:
         """Level attitude at the current yaw, zero thrust: keeps the stream up for OFFBOARD."""
@@ -653,6 +653,9 @@ class UavControllerNode(HardwareNode):
                 kills = link.kills
                 self._set_state(FlightState.RESUMING, "resume asked: streaming for OFFBOARD")
         if refusal is None:
+            deadline = time.monotonic() + 1.0  # the loop's first setpoints start the stream
+            while link.stream_started_s is None and time.monotonic() < deadline:
+                time.sleep(self._dt)
             try:
                 link.start_offboard(kills)
             except Px4LinkError as err:

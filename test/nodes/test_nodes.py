@@ -377,7 +377,7 @@ def test_reference_stows_the_arm_for_landing_then_hands_it_back_to_the_nsb(ros, 
 
 
 def test_reference_stows_the_arm_without_odometry_or_joint_states(ros, spin):
-    ros({"stow": {"duration_s": 0.3}}, "reference")
+    ros({"stow": {"joints_rad": [0.0, 0.5, 1.0], "duration_s": 0.3}}, "reference")
     with closing(ReferenceNode()) as node, closing(Node("probe")) as probe:
         arm = record(probe, JointTrajectory, "reference/arm")
         state_pub = probe.create_publisher(String, "flight_state", LATCHED_QOS)
