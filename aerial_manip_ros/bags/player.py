@@ -17,6 +17,12 @@ With ``clock_hz`` > 0 it also publishes ``/clock`` (rosgraph_msgs/Clock: the bag
 of the newest message played), so that nodes started with ``use_sim_time`` judge the ages of the
 recorded messages against the recorded time, not the wall clock.
 
+The bag is found as the recorder places it (:func:`~.recorder.bag_location`: with
+``bag_folder`` set, ``bag_path`` is a name inside it, and nothing that leads out of it is
+accepted), and the player reads no file outside the bag's own directory: a storage file of the
+bag that is a symbolic link pointing out of it (a bag copied from elsewhere, or made to read
+another file) is refused before anything is read.
+
 Run: ``aerial-manip-play --ros-args -p bag_path:=bags/flight1 -p rate:=2.0``.
 """
 
@@ -27,9 +33,10 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
+import yaml
 from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -51,7 +58,7 @@ from ..nodes.common import (
 )
 from ..nodes.ros_params import ParamBinding
 from .bagio import BagError, bag_topics, typestore
-from .recorder import is_latched_topic, message_class
+from .recorder import bag_location, is_latched_topic, message_class
 
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -65,7 +72,12 @@ PLAY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 
 @dataclass(frozen=True)
 class PlayerNodeConfig:
-    bag_path: str = param("", read_only=True, description="the bag directory to play; required")
+    bag_path: str = param("", read_only=True, description=(
+        "the bag directory to play, required: a name inside bag_folder, or (bag_folder \"\") "
+        "an absolute path or a name inside the working directory"))
+    bag_folder: str = param("", read_only=True, description=(
+        "the folder bags are played from: bag_path may not leave it ('..', an absolute path, a "
+        "symbolic link pointing out are refused); \"\": none (see bag_path)"))
     rate: float = param(1.0, positive=True, read_only=True,
                         description="time factor: 2.0 plays twice as fast as recorded")
     topics: tuple[str, ...] = param((), read_only=True, description=(
@@ -81,6 +93,28 @@ class PlayerNodeConfig:
         "publish /clock (the bag's receive times) at this rate while playing, as `ros2 bag "
         "play --clock`: nodes run with use_sim_time see the recorded messages as fresh; 0: no "
         "/clock"))
+
+
+def check_bag_files(path: Path) -> None:
+    """BagError when a storage file listed in the bag's ``metadata.yaml`` is not inside the
+    bag's directory once symbolic links are followed (rosbags reads ``<bag>/<file name>``
+    of each, whatever directory the metadata gives). A missing metadata.yaml is left to the
+    reader, which says so."""
+    try:
+        text = (path / "metadata.yaml").read_text(encoding="utf-8")
+    except OSError:
+        return
+    try:
+        info = (yaml.safe_load(text) or {}).get("rosbag2_bagfile_information") or {}
+        files = [str(f) for f in info.get("relative_file_paths") or []]
+    except (yaml.YAMLError, AttributeError):
+        return  # the reader refuses it, saying why
+    root = path.resolve()
+    for name in files:
+        target = (path / PurePath(name).name).resolve()
+        if root not in target.parents:
+            raise BagError(f"bag {path}: storage file {name!r} resolves to {target}, outside "
+                           "the bag's directory: not read")
 
 
 def iter_raw(path: Path, topics: set[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
@@ -116,7 +150,7 @@ class PlayerNode(Node):
         cfg: PlayerNodeConfig = self.params.config
         if not cfg.bag_path:
             raise ConfigError("bag_path", "", "required parameter is missing")
-        self.bag_path = Path(cfg.bag_path)
+        self.bag_path = bag_location(cfg.bag_folder, cfg.bag_path)
         try:
             self.topic_types = self._check_bag(cfg)
         except BagError as err:
@@ -145,6 +179,7 @@ class PlayerNode(Node):
 
     def _check_bag(self, cfg: PlayerNodeConfig) -> dict[str, str]:
         """The topics to play with their types; BagError naming what is wrong."""
+        check_bag_files(self.bag_path)
         available = bag_topics(self.bag_path)  # BagError: missing, unclosed, truncated
         wanted = [t if t.startswith("/") else "/" + t for t in cfg.topics]
         missing = sorted(set(wanted) - set(available))

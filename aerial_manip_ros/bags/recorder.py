@@ -14,6 +14,18 @@ Messages are handed from the subscription callbacks to a writer thread: Ctrl-C a
 that queue and finishes the bag (index, ``metadata.yaml``); an interpreter that exits without
 it closes the bag from an ``atexit`` handler.
 
+No half-written bag is ever left at ``bag_path``: the bag is written in a hidden directory
+beside it (``.<name>.<random>.recording/<name>``) and moved to ``bag_path`` (a rename on the same
+file system) once it is finished. A recorder killed outright (SIGKILL, power loss) leaves that
+hidden directory — its MCAP data can still be recovered with ``ros2 bag reindex`` — never a bag
+that looks complete and is not.
+
+Where bags go (:func:`bag_location`): with ``bag_folder`` set, ``bag_path`` is a name inside it
+(``flight1``, ``2024-05/flight1``); an absolute path, a ``..`` leading out of it or a symbolic
+link inside it that points out is refused at start-up, naming ``bag_path``. With ``bag_folder``
+empty (the default) an absolute ``bag_path`` is taken as given — the operator named the place —
+and a relative one is a name inside the working directory, under the same rule.
+
 Run: ``aerial-manip-record --ros-args -p bag_path:=bags/flight1 -p topics:="['odom']"``.
 """
 
@@ -21,7 +33,10 @@ from __future__ import annotations
 
 import atexit
 import importlib
+import os
 import queue
+import shutil
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -87,11 +102,44 @@ def default_bag_path() -> Path:
     return Path("bags") / time.strftime("%Y%m%d-%H%M%S")
 
 
+def bag_location(bag_folder: str, bag_path: str, key: str = "bag_path") -> Path:
+    """Where the bag ``bag_path`` is, under the rule of the module's docstring: inside
+    ``bag_folder`` (or, when it is "", absolute as given or inside the working directory).
+
+    Symbolic links of the parts that exist are followed: the result is the resolved path (an
+    absolute ``bag_path`` without ``bag_folder``: as given). ConfigError naming ``key`` when the
+    bag would be outside its folder, or be the folder itself."""
+    name = Path(bag_path)
+    if not bag_folder:
+        if name.is_absolute():
+            return name
+        base, where = Path.cwd(), "the working directory"
+    else:
+        if name.is_absolute():
+            raise ConfigError(key, bag_path, f"must be a name inside bag_folder {bag_folder!r}, "
+                                             "not an absolute path")
+        base, where = Path(bag_folder).absolute(), f"bag_folder {bag_folder!r}"
+    root = base.resolve()
+    target = (base / name).resolve()
+    if target == root:
+        raise ConfigError(key, bag_path, f"names {where} itself, not a bag inside it")
+    if root not in target.parents:
+        shown = where if str(root) == bag_folder else f"{where} ({root})"
+        raise ConfigError(key, bag_path, f"resolves to {target}, outside {shown}: a bag stays "
+                                         "inside its folder (no '..' out of it, no symbolic "
+                                         "link pointing out)")
+    return target
+
+
 @dataclass(frozen=True)
 class RecorderNodeConfig:
     bag_path: str = param("", read_only=True, description=(
-        "the bag directory to create (must not exist); \"\" for bags/<YYYYmmdd-HHMMSS> under "
-        "the working directory"))
+        "the bag directory to create (must not exist): a name inside bag_folder, or (bag_folder "
+        "\"\") an absolute path or a name inside the working directory; \"\" for "
+        "<bag_folder or bags>/<YYYYmmdd-HHMMSS>"))
+    bag_folder: str = param("", read_only=True, description=(
+        "the folder bags are recorded in: bag_path may not leave it ('..', an absolute path, a "
+        "symbolic link pointing out are refused); \"\": none (see bag_path)"))
     storage: str = param("mcap", read_only=True, choices=tuple(sorted(STORAGES)),
                          description="rosbag2 storage plugin of the bag")
     topics: tuple[str, ...] = param(GRAPH_TOPICS, read_only=True, description=(
@@ -110,6 +158,7 @@ class _BagSink:
 
     def __init__(self, path: Path, storage: str, logger) -> None:
         self._logger = logger
+        self.path = path
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._lock = threading.Lock()
         self._counts: dict[str, int] = {}
@@ -118,14 +167,24 @@ class _BagSink:
         self._opened = threading.Event()
         self._open_error: BagError | None = None
         self.writer: BagWriter | None = None
+        if os.path.lexists(path):
+            raise BagError(f"bag {path}: already exists (a bag is never overwritten)")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".recording",
+                                                 dir=path.parent))
+        except OSError as err:
+            raise BagError(f"bag {path}: cannot be made ({err.strerror})") from None
         # a daemon, so an interpreter exit is not held up by it; the atexit handler drains it
-        self._thread = threading.Thread(target=self._run, args=(path, storage),
+        self._thread = threading.Thread(target=self._run,
+                                        args=(self.staging / path.name, storage),
                                         name="bag-writer", daemon=True)
         self._thread.start()
         self._opened.wait()
         if self._open_error is not None:
             self._thread.join()
-            raise self._open_error  # it exists, or cannot be made
+            shutil.rmtree(self.staging, ignore_errors=True)
+            raise self._open_error  # it cannot be made
         atexit.register(self.close)
 
     def put(self, topic: str, msgtype: str, t_ns: int, data: bytes) -> None:
@@ -154,7 +213,22 @@ class _BagSink:
                 writer.close()
             except Exception as err:  # disk full, …: said, not raised in a dying thread
                 self.error = f"closing the bag: {err}"
-                self._logger.error(f"bag {path}: cannot be closed: {err}")
+                self._logger.error(f"bag {self.path}: cannot be closed ({err}); what was "
+                                   f"written is left in {path}")
+            else:
+                self._publish(path)
+
+    def _publish(self, written: Path) -> None:
+        """Move the finished bag from its hidden directory to its path."""
+        try:
+            if os.path.lexists(self.path):
+                raise OSError(f"{self.path} appeared meanwhile")
+            os.rename(written, self.path)
+            self.staging.rmdir()
+        except OSError as err:
+            self.error = f"moving the bag to {self.path}: {err}"
+            self._logger.error(f"bag {self.path}: the finished bag cannot be moved there "
+                               f"({err}); it is in {written}")
 
     def _write(self, writer: BagWriter, topic: str, msgtype: str, t_ns: int,
                data: bytes) -> None:
@@ -198,7 +272,12 @@ class RecorderNode(Node):
                                   f"{name!r} is not a valid topic name ({reason})") from None
             if resolved not in self.topics:
                 self.topics.append(resolved)
-        self.bag_path = Path(cfg.bag_path) if cfg.bag_path else default_bag_path()
+        if cfg.bag_path:
+            self.bag_path = bag_location(cfg.bag_folder, cfg.bag_path)
+        elif cfg.bag_folder:
+            self.bag_path = bag_location(cfg.bag_folder, default_bag_path().name)
+        else:
+            self.bag_path = default_bag_path()
         try:
             self._sink = _BagSink(self.bag_path, cfg.storage, self.get_logger())
         except BagError as err:
@@ -208,7 +287,8 @@ class RecorderNode(Node):
         self._refused: dict[str, str] = {}  # topic -> why it cannot be recorded
         self._closed = False
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.bag_path} "
-                               f"({cfg.storage})")
+                               f"({cfg.storage}; written in {self._sink.staging} until the bag "
+                               "is closed)")
         self._discover()
         self._timer = self.create_timer(cfg.discovery_period_s, self._discover)
         Diagnostics(self, self._diagnostics)

@@ -21,6 +21,16 @@ Start-up refuses, with a :class:`~aerial_manip_ros.core.errors.ConfigError` that
 parameter: values of the wrong type, values the section rejects, required parameters that are
 missing, and parameters in the file that the node does not declare (a typo must not pass as a
 default silently).
+
+Changes at run time are all or nothing. rclpy's ``set_parameters`` service sets the parameters
+of one request one by one, each checked alone: a request of two values that are only valid
+together (``controller.mass_bounds_kg`` and ``controller.m_hat0_kg``) would apply the one whose
+check passes first and refuse the other — half a change. A node with a binding answers both
+``set_parameters`` and ``set_parameters_atomically`` by checking every value of the request
+together (declared, not read-only, of the declared type, then the whole section with all of
+them) and applying all of them or none; every result of a refused request carries the reason,
+which names the parameter. (``Node.set_parameters`` called in-process keeps rclpy's one-by-one
+semantics.)
 """
 
 from __future__ import annotations
@@ -28,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
+import weakref
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -37,7 +48,8 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.exceptions import ParameterUninitializedException
+from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+from rclpy.exceptions import ParameterNotDeclaredException, ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -162,6 +174,7 @@ class ParamBinding:
         self._declare(cls, cls(), prefix, ())
         self.config = self._build(self._values)
         node.add_on_set_parameters_callback(self._on_set)
+        _bindings_of(node).add(self)
 
     # -- declaration ---------------------------------------------------------------------------
 
@@ -277,6 +290,34 @@ class ParamBinding:
                     return key
         return f"{self._prefix}.{key}" if self._prefix and key else key
 
+    def ros_key(self, key: str) -> str:
+        """A dotted key of the section as the loader names it (``obstacles[0].center_m``, the
+        key of a ConfigError raised on the config) as the ROS parameter
+        (``obstacles.post.center_m``)."""
+        return self._ros_key(key)
+
+    def entry_names(self, list_name: str) -> list[str]:
+        """The entry names of the list of sections ``list_name`` (its ROS name, e.g.
+        ``nsb.subtasks.obstacle_avoidance.obstacles``), in order."""
+        return list(self._entry_lists[list_name])
+
+    def refusal(self, p: Parameter) -> str | None:
+        """Why ``p`` cannot be set on its own grounds — read-only, or not of the declared type —
+        naming it; None when it may be set (or is not one of this binding's parameters)."""
+        leaf = self._leaves.get(p.name)
+        if leaf is None:
+            return None
+        if not leaf.live:
+            return (f"{p.name}: read-only: it is applied at start-up only (from the parameter "
+                    "file or the command line)")
+        if p.type_ != leaf.ros_type and not (
+                p.type_ == Parameter.Type.NOT_SET and leaf.ros_type.name.endswith("_ARRAY")):
+            hint = " (write 4.0, not 4)" if (leaf.ros_type == Parameter.Type.DOUBLE and
+                                             p.type_ == Parameter.Type.INTEGER) else ""
+            return (f"{p.name}: expected {_TYPE_WORDS[leaf.ros_type]}, got "
+                    f"{_TYPE_WORDS.get(p.type_, p.type_.name.lower())}{hint}")
+        return None
+
     def check_undeclared(self) -> None:
         """Refuse parameters given to the node (file or command line) that it never declared."""
         declared = set(self._node._parameters)  # noqa: SLF001 (rclpy has no public list)
@@ -309,6 +350,77 @@ class ParamBinding:
             return SetParametersResult(successful=False, reason=str(err))
         self._values, self.config = values, config
         return SetParametersResult(successful=True)
+
+
+_TYPE_WORDS = {
+    Parameter.Type.NOT_SET: "no value", Parameter.Type.BOOL: "a bool",
+    Parameter.Type.INTEGER: "an integer", Parameter.Type.DOUBLE: "a double",
+    Parameter.Type.STRING: "a string", Parameter.Type.BYTE_ARRAY: "a byte array",
+    Parameter.Type.BOOL_ARRAY: "a bool array", Parameter.Type.INTEGER_ARRAY: "an integer array",
+    Parameter.Type.DOUBLE_ARRAY: "a double array", Parameter.Type.STRING_ARRAY: "a string array",
+}
+
+_BINDINGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""node -> its ParamBindings (a process node has two: its own and run_node's ProcessConfig),
+held weakly: a binding holds its node, the node its binding's callback."""
+
+
+def _bindings_of(node: Node) -> weakref.WeakSet:
+    bindings = _BINDINGS.get(node)
+    if bindings is None:
+        bindings = _BINDINGS[node] = weakref.WeakSet()
+        _answer_all_or_none(node)
+    return bindings
+
+
+def set_all_or_none(node: Node, params: list[Parameter]) -> SetParametersResult:
+    """Set ``params`` on ``node`` together or not at all: refused, naming the parameter, when
+    one is not declared, is read-only or of the wrong type (checked by the node's bindings),
+    or when rclpy's range checks or the node's sections refuse the values taken together."""
+    for p in params:
+        if not node.has_parameter(p.name):
+            return SetParametersResult(successful=False, reason=(
+                f"{p.name}: not a parameter of {node.get_fully_qualified_name()}"))
+        for binding in _BINDINGS.get(node, ()):
+            reason = binding.refusal(p)
+            if reason is not None:
+                return SetParametersResult(successful=False, reason=reason)
+    try:
+        return node.set_parameters_atomically(params)
+    except ParameterNotDeclaredException as err:  # (declared above: only a race)
+        return SetParametersResult(successful=False, reason=str(err))
+
+
+def _answer_all_or_none(node: Node) -> None:
+    """Serve ``node``'s set_parameters and set_parameters_atomically services with
+    :func:`set_all_or_none` (rclpy's set_parameters service applies a request one parameter at
+    a time). A node made without parameter services has none to serve."""
+    ref = weakref.ref(node)
+
+    def set_parameters(request, response):
+        params = [Parameter.from_parameter_msg(m) for m in request.parameters]
+        node = ref()
+        if node is None or not params:
+            return response
+        result = set_all_or_none(node, params)
+        if not result.successful and len(params) > 1:
+            result.reason = f"nothing applied: {result.reason}"
+        response.results = [SetParametersResult(successful=result.successful,
+                                                reason=result.reason) for _ in params]
+        return response
+
+    def set_parameters_atomically(request, response):
+        node = ref()
+        if node is not None:
+            response.result = set_all_or_none(
+                node, [Parameter.from_parameter_msg(m) for m in request.parameters])
+        return response
+
+    for service in node.services:
+        if service.srv_type is SetParameters:
+            service.callback = set_parameters
+        elif service.srv_type is SetParametersAtomically:
+            service.callback = set_parameters_atomically
 
 
 def _override(node: Node, name: str) -> Any:

@@ -11,7 +11,7 @@ from rclpy.parameter import Parameter
 
 from aerial_manip_ros.core.errors import ConfigError
 from aerial_manip_ros.core.nsb import NsbConfig
-from aerial_manip_ros.core.params import param, section
+from aerial_manip_ros.core.params import param, require_bounds, section
 from aerial_manip_ros.core.rig import RigConfig
 from aerial_manip_ros.nodes.ros_params import ParamBinding
 
@@ -143,3 +143,149 @@ def test_optional_lists_and_required_entry_names(ros):
     cfg = ParamBinding(node, RigConfig).config
     (joint,) = cfg.arm.joints
     assert joint.name == "a" and joint.limits_rad is None  # [] means none
+
+
+# -- the parameter services: all or nothing ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Bounded:
+    """Two values that are only valid together: x within [lo, hi]."""
+
+    lo: float = param(1.0, description="lower bound")
+    hi: float = param(8.0, description="upper bound")
+    x: float = param(3.0, description="a value within the bounds")
+    rate_hz: float = param(10.0, min=1.0, max=100.0, read_only=True, description="a rate")
+
+    def __post_init__(self) -> None:
+        require_bounds("lo_hi", (self.lo, self.hi), "x", self.x)
+
+
+@pytest.fixture
+def bounded(ros):
+    """A node with the Bounded section (live but rate_hz) and a client of its services."""
+    from aerial_manip_ros.faults.params import ParameterClient
+
+    ros(None, "bounded")
+    node = Node("bounded")
+    binding = ParamBinding(node, Bounded, live=("lo", "hi", "x"))
+    client = ParameterClient(node.get_fully_qualified_name())
+    yield node, binding, client
+    client.destroy()
+    node.destroy_node()
+
+
+def test_the_set_parameters_service_applies_a_pair_valid_only_together(bounded):
+    node, binding, client = bounded
+    pair = [Parameter("lo", value=4.0), Parameter("x", value=5.0)]
+    results = client.call(node, "set_parameters", pair)
+    assert [r.successful for r in results] == [True, True]
+    assert (binding.config.lo, binding.config.x) == (4.0, 5.0)
+    assert (node.get_parameter("lo").value, node.get_parameter("x").value) == (4.0, 5.0)
+
+
+def test_rclpy_alone_would_half_apply_that_pair(bounded):
+    """(what the services are protected from) Node.set_parameters, rclpy's, one by one."""
+    node, binding, _ = bounded
+    results = node.set_parameters([Parameter("lo", value=4.0), Parameter("x", value=5.0)])
+    assert [r.successful for r in results] == [False, True]
+    assert (binding.config.lo, binding.config.x) == (1.0, 5.0)
+
+
+@pytest.mark.parametrize("service", ["set_parameters", "set_parameters_atomically"])
+@pytest.mark.parametrize(("bad", "words"), [
+    (Parameter("x", value=10.0), "x: must lie within lo_hi"),
+    (Parameter("x", value=4), "x: expected a double, got an integer (write 4.0, not 4)"),
+    (Parameter("x", value="4.0"), "x: expected a double, got a string"),
+    (Parameter("x", value=math.inf), "x: must be finite"),
+    (Parameter("rate_hz", value=20.0), "rate_hz: read-only"),
+    (Parameter("rate_hz", value=1000.0), "rate_hz: read-only"),
+    (Parameter("y", value=1.0), "y: not a parameter of /bounded"),
+], ids=["cross-field", "integer", "string", "inf", "read-only", "read-only-range", "unknown"])
+def test_a_request_with_one_bad_value_changes_nothing(bounded, service, bad, words):
+    node, binding, client = bounded
+    before = binding.config
+    results = client.call(node, service, [Parameter("hi", value=9.0), bad])
+    assert len(results) == 2
+    for r in results:
+        assert not r.successful and words in r.reason, r.reason
+    if service == "set_parameters":
+        assert all(r.reason.startswith("nothing applied: ") for r in results)
+    assert binding.config == before
+    assert node.get_parameter("hi").value == 8.0
+
+
+@dataclass(frozen=True)
+class Ranged:
+    rate_hz: float = param(10.0, min=1.0, max=100.0, description="a live rate")
+    count: int = param(3, min=0, description="a count")
+
+
+def test_a_range_refusal_of_rclpy_names_the_parameter(ros):
+    """A live parameter with a declared range: rclpy's own range check refuses it first."""
+    from aerial_manip_ros.faults.params import ParameterClient
+
+    ros(None, "ranged")
+    node = Node("ranged")
+    binding = ParamBinding(node, Ranged, live=("rate_hz", "count"))
+    client = ParameterClient(node.get_fully_qualified_name())
+    try:
+        r, _ = client.call(node, "set_parameters_atomically",
+                           [Parameter("count", value=4), Parameter("rate_hz", value=1000.0)])
+        assert not r.successful and "rate_hz" in r.reason and "range" in r.reason, r.reason
+        assert binding.config == Ranged()
+        assert node.get_parameter("count").value == 3
+    finally:
+        client.destroy()
+        node.destroy_node()
+
+
+def test_two_bindings_on_one_node_answer_together(bounded):
+    """(run_node's ProcessConfig binding beside the node's own) a read-only parameter of the
+    second refuses the request with the first's parameters."""
+    from aerial_manip_ros.nodes.common import ProcessConfig
+
+    node, binding, client = bounded
+    ParamBinding(node, ProcessConfig)
+    results = client.call(node, "set_parameters", [Parameter("x", value=4.0),
+                                                   Parameter("executor", value="events")])
+    assert all(not r.successful and "executor: read-only" in r.reason for r in results)
+    assert binding.config.x == 3.0
+    (r,) = client.call(node, "set_parameters", [Parameter("x", value=4.0)])
+    assert r.successful and binding.config.x == 4.0
+
+
+def test_a_node_without_parameter_services_still_binds(ros):
+    ros(None, "quiet")
+    node = Node("quiet", start_parameter_services=False)
+    binding = ParamBinding(node, Bounded, live=("x",))
+    assert binding.config == Bounded()
+    node.destroy_node()
+
+
+def test_ros_keys_and_entry_names_of_lists(ros):
+    params = {"nsb": {"subtasks": {"obstacle_avoidance": {"obstacles": {
+        "names": ["post", "tree"],
+        "post": {"center_m": [0.5, 0.0, 1.5], "activation_distance_m": 0.9,
+                 "safety_distance_m": 0.6},
+        "tree": {"center_m": [2.0, 0.0, 1.0], "activation_distance_m": 1.0,
+                 "safety_distance_m": 0.5}}}}}}
+    _, binding = make(ros, params)
+    lists = "nsb.subtasks.obstacle_avoidance.obstacles"
+    assert binding.entry_names(lists) == ["post", "tree"]
+    assert binding.ros_key(f"{lists}[1].center_m") == f"{lists}.tree.center_m"
+    assert binding.ros_key("inner.gain") == "inner.gain"
+
+
+def test_a_bound_node_is_not_kept_alive_by_the_bindings(ros):
+    import gc
+    import weakref
+
+    ros(None, "gone")
+    node = Node("gone")
+    binding = ParamBinding(node, Bounded, live=("x",))
+    ref = weakref.ref(node)
+    node.destroy_node()
+    del node, binding
+    gc.collect()
+    assert ref() is None
