@@ -6,6 +6,10 @@ the update that would push an estimate past its bound while it sits on that boun
 diagonal Lyapunov weights of the paper this never increases V̇ relative to the unprojected law,
 so the convergence proof survives while estimates stay within bounds. Discretized with an Euler
 step from a value inside the box, that projection is exactly the clip of the unprojected step.
+
+Clipping the estimate itself (no hidden integrator behind it) is what keeps an estimate held at
+its bound from winding up: the first step whose rate points back inside leaves the bound.
+:func:`bound_message` says so for the diagnostics while an estimate sits on a bound.
 """
 
 from __future__ import annotations
@@ -19,3 +23,13 @@ def projected_step(value: np.ndarray | float, rate: np.ndarray | float, dt_s: fl
     if isinstance(value, float):
         return min(max(value + dt_s * rate, lower), upper)
     return np.minimum(np.maximum(value + dt_s * rate, lower), upper)
+
+
+def bound_message(label: str, value: float, lower: float, upper: float, units: str) -> str | None:
+    """"<label> at its upper bound (<upper> <units>)" (or lower) while ``value`` sits on that
+    bound of the projection (the clip puts it exactly there), None while inside."""
+    if value >= upper:
+        return f"{label} at its upper bound ({upper:.4g} {units})"
+    if value <= lower:
+        return f"{label} at its lower bound ({lower:.4g} {units})"
+    return None

@@ -10,15 +10,18 @@ give eq. (38) for a symmetric positive-definite I_η. Projection keeps each diag
 times the smaller diagonal bound, with (n − 1)·``offdiag_bound`` < 1 enforced (so Î_η stays
 strictly diagonally dominant, hence invertible), and each
 N̂ within ±``N_bound_rad_s2``. Torques are clamped to ±``torque_limit_Nm`` (the servos' stall).
+:meth:`ArmController.degradations` names, for the diagnostics, a clamped torque and an estimate
+held at its projection bound.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from .adaptive import projected_step
+from .adaptive import bound_message, projected_step
 from .errors import ConfigError
 from .params import param, require, require_bounds
 
@@ -64,6 +67,7 @@ class ArmController:
         self.n_joints = n
         self.I_eta_hat = np.diag(config.I_eta_hat0_kgm2)
         self.N_hat = np.zeros(n)
+        self._tau_asked: np.ndarray | None = None  # Î_η·τ̄_η before the clamp, last step
         self.reconfigure(config)
 
     def reconfigure(self, config: ArmControlConfig) -> None:
@@ -95,9 +99,43 @@ class ArmController:
         e10 = e9_dot + self._k9 * e9
         tau_bar = -e9 - self._k10 * e10 + eta_ddot_d - self._k9 * e9_dot - self.N_hat
         limit = cfg.torque_limit_Nm
-        tau = np.minimum(np.maximum(self.I_eta_hat @ tau_bar, -limit), limit)
+        self._tau_asked = self.I_eta_hat @ tau_bar
+        tau = np.minimum(np.maximum(self._tau_asked, -limit), limit)
         self.I_eta_hat = projected_step(self.I_eta_hat, -cfg.gamma_I_eta * np.outer(e10, tau_bar),
                                         dt_s, self._I_lo, self._I_hi)
         self.N_hat = projected_step(self.N_hat, cfg.gamma_N * e10, dt_s, -cfg.N_bound_rad_s2,
                                     cfg.N_bound_rad_s2)
         return tau
+
+    def degradations(self, joint_names: Sequence[str] = ()) -> tuple[str, ...]:
+        """What bounded the last torques or is held at a bound, one line each for the
+        diagnostics (empty: nothing): a torque clamped to ±``torque_limit_Nm``, a diagonal entry
+        of Î_η or an N̂ on its projection bound, and one line for the off-diagonal entries of Î_η
+        on theirs. Joints are named by ``joint_names``, else numbered from 1. Each line reads
+        "<what> (<numbers>)". Cheap; reads values the step stored. (With the examples' gains,
+        Î_η of joints 2 and 3 rides its upper bound within a second of every flight: the loop
+        then runs at its largest inertia gain.)"""
+        cfg = self.config
+        n = self.n_joints
+        names = [joint_names[i] if i < len(joint_names) else f"joint {i + 1}" for i in range(n)]
+        out = []
+        tau_asked = self._tau_asked
+        if tau_asked is not None:
+            out += [f"{name} torque saturated (asked {float(t):+.2f} N·m, limit "
+                    f"{cfg.torque_limit_Nm:g} N·m)" for name, t in zip(names, tau_asked,
+                                                                        strict=True)
+                    if abs(t) > cfg.torque_limit_Nm]
+        I_hat, lo, hi = self.I_eta_hat, self._I_lo, self._I_hi
+        if cfg.gamma_I_eta > 0.0:
+            out += [bound_message(f"Î_η of {names[i]}", float(I_hat[i, i]), float(lo[i, i]),
+                                  float(hi[i, i]), "kg·m²") for i in range(n)]
+            off = ~np.eye(n, dtype=bool)
+            held = int(np.count_nonzero(off & ((I_hat <= lo) | (I_hat >= hi))))
+            if held and cfg.offdiag_bound > 0.0:
+                out.append(f"Î_η off-diagonal at its bound ({held} of {n * (n - 1)} entries at "
+                           f"±{float(hi[off].max()):.4g} kg·m²)")
+        if cfg.gamma_N > 0.0 and cfg.N_bound_rad_s2 > 0.0:
+            out += [bound_message(f"N̂ of {name}", float(v), -cfg.N_bound_rad_s2,
+                                  cfg.N_bound_rad_s2, "rad/s²")
+                    for name, v in zip(names, self.N_hat, strict=True)]
+        return tuple(m for m in out if m)

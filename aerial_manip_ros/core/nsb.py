@@ -13,8 +13,10 @@ Differences from the paper (see doc/derivation.md):
 * J⁺ is a weighted, damped pseudo-inverse: W⁻¹Jᵀ(JW⁻¹Jᵀ + ρ²I)⁻¹, where ρ² grows smoothly from 0
   as the smallest singular value of JW^(-1/2) falls below ``dls_threshold``. With the UAV's
   translation among the free coordinates that value is ≥ 1/√w_p, so the damping only engages
-  when W makes the UAV expensive and the arm nears a singular configuration. The subtask
-  gradient is taken in the same metric (σ = −k·W⁻¹∇f, the paper's σ for W = I), so that
+  when W makes the UAV expensive and the arm nears a singular configuration. In the W-metric,
+  ‖W^(1/2)J⁺‖ ≤ 1/``dls_threshold`` everywhere when ``dls_max_damping`` ≥ ``dls_threshold``/√2
+  (the defaults: equal): the gain at the threshold is never exceeded, even at a singular J.
+  The subtask gradient is taken in the same metric (σ = −k·W⁻¹∇f, the paper's σ for W = I), so that
   N·W⁻¹ is symmetric positive semi-definite and N·σ descends every subtask cost together;
 * the subtask term is integrated semi-implicitly, (I + Δt·N·H)·Δξ = Δt·(J⁺v + N·σ), with H the
   subtasks' PSD curvature weighted by their gains; J·N = 0 keeps the task part exact, and stiff
@@ -24,12 +26,37 @@ Differences from the paper (see doc/derivation.md):
   each joint no faster than ``null_space_rate_rad_s``: a barrier such as OA would otherwise
   move the reference faster than the vehicle can follow. Scaling a null-space vector keeps it
   in the null space.
+
+Graceful degradation (each case bounds the output, and :meth:`NsbGenerator.degradations` names
+it for the diagnostics):
+
+* while J⁺ is damped, I − J⁺J is no projector (J·(I − J⁺J) = ρ²(JW⁻¹Jᵀ + ρ²I)⁻¹J ≠ 0: the
+  subtasks would leak into the task); there the null-space projector is built from the SVD of
+  J·W^(-1/2), N = I − W^(-1/2)V_rV_rᵀW^(1/2) over the singular directions above a relative
+  rank tolerance (:func:`task_projector`): idempotent, N·W⁻¹ symmetric PSD, J·N = 0 up to the
+  dropped singular values, bounded at and around a singular configuration;
+* an end-effector reference out of reach (far away, a step, or faster than the vehicle): e_e
+  is clipped to ``max_error_m`` for the feedback, and the whole step Δξ (task and subtasks) is
+  scaled down so the UAV reference moves no faster than ``max_speed_m_s`` and ψ_d and each η_d
+  no faster than ``max_rate_rad_s``; the direction of the end-effector's motion is kept, so
+  the error grows with the excess speed and is fed back once the reference can follow;
+* the UAV reference never descends below ``min_altitude_m`` (from below it, as on the ground
+  before take-off, it may only rise): the step's z is clipped there. The arm keeps its share
+  of the minimum-norm step, so it reaches down slowly toward full extension with the gain of
+  the undamped J⁺ (the UAV's columns keep σ_min ≥ 1/√w_p); recomputing the step with the
+  UAV's z frozen instead hands the whole vertical error to the arm at the damped pseudo-
+  inverse's peak gain 1/(2ρ) near its singular extension, and in the twin that drove the arm
+  and the UAV into a growing oscillation;
+* an arm near a singular configuration (σ_min of ∂p_e/∂η below ``arm_singular_threshold``)
+  needs nothing of its own while p is free: J⁺ moves the UAV in the arm's lost direction.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -65,7 +92,10 @@ class NsbConfig:
     weight_joints: float = param(1.0, positive=True, description="W entry of each joint η_d")
     dls_threshold: float = param(0.05, positive=True,
                                  description="σ_min of J·W^(-1/2) below which damping engages")
-    dls_max_damping: float = param(0.05, min=0.0, description="ρ at σ_min = 0")
+    dls_max_damping: float = param(0.05, positive=True,
+                                   description="ρ at σ_min = 0 (J⁺ stays bounded at a singular "
+                                               "J; ‖J⁺‖ ≤ 1/dls_threshold for ρ ≥ "
+                                               "dls_threshold/√2)")
     accel_filter_tau_s: float = param(0.05, units="s", positive=True,
                                       description="time constant of the q̈_d derivative filter")
     null_space_speed_m_s: float = param(0.3, units="m/s", positive=True,
@@ -74,6 +104,18 @@ class NsbConfig:
                                          description="largest yaw/joint rate the subtasks may add")
     max_error_m: float = param(0.5, units="m", positive=True,
                                description="e_e is clipped to this norm before the feedback")
+    max_speed_m_s: float = param(2.0, units="m/s", positive=True,
+                                 description="largest speed of the UAV reference p_d (task "
+                                             "and subtasks together)")
+    max_rate_rad_s: float = param(3.0, units="rad/s", positive=True,
+                                  description="largest rate of ψ_d and of each joint reference "
+                                              "η_d (task and subtasks together)")
+    min_altitude_m: float = param(0.5, units="m", min=0.0,
+                                  description="the UAV reference p_d never descends below this "
+                                              "z (below it, as on the ground, it may only rise)")
+    arm_singular_threshold: float = param(0.01, units="m/rad", positive=True,
+                                          description="σ_min of the arm's ∂p_e/∂η below which "
+                                                      "the diagnostics report it near singular")
     subtasks: SubtasksConfig = section(SubtasksConfig)
 
 
@@ -116,6 +158,32 @@ def weighted_dls_pinv(J: np.ndarray, w_inv: np.ndarray, threshold: float,
     return np.linalg.solve(A, JWinv).T, rho2
 
 
+def task_projector(J: np.ndarray, w_inv: np.ndarray, rank_tol: float = 1e-9) -> np.ndarray:
+    """P = W^(-1/2)V_rΣ_r⁻¹U_rᵀJ (n×n) from the SVD J·W^(-1/2) = UΣVᵀ, keeping the singular
+    values above ``rank_tol``·σ_max: the W-orthogonal projector onto the coordinates' task part,
+    J⁺J of the undamped J⁺ wherever that exists. I − P is the null-space projector: idempotent,
+    with (I − P)·W⁻¹ symmetric PSD and J·(I − P) = 0 up to the dropped singular values, also at a
+    singular J. A zero entry of ``w_inv`` (a frozen coordinate) gives a zero row of P."""
+    s = np.sqrt(w_inv)
+    U, sig, Vt = np.linalg.svd(J * s, full_matrices=False)
+    keep = sig > rank_tol * sig[0]
+    return (s[:, None] * Vt[keep].T) @ ((U[:, keep] / sig[keep]).T @ J)
+
+
+class _StepStatus(NamedTuple):
+    """What :meth:`NsbGenerator.degradations` reads of the last step: values the step has at
+    hand anyway, so that it pays one tuple for them."""
+
+    J_f: np.ndarray  # J on the free coordinates at q_d
+    p_W_B: np.ndarray  # measured UAV position, m
+    error_m: float  # ‖e_e‖ before the clip
+    damping: float  # ρ² of J⁺
+    speed_m_s: float  # UAV reference speed asked (before the rate limit)
+    rate_rad_s: float  # largest yaw/joint rate asked
+    rate_limited: bool
+    floor_held: bool
+
+
 class NsbGenerator:
     """Integrates ξ_d = [p_d, ψ_d, η_d] by eq. (10) at a fixed step; holds the reference state."""
 
@@ -137,6 +205,7 @@ class NsbGenerator:
         self._xi_dot = np.zeros(4 + n)
         self._xi_ddot = np.zeros(4 + n)
         self.last_damping = 0.0
+        self._status: _StepStatus | None = None
 
     def reset(self, q: np.ndarray) -> None:
         """Start the reference at the generalized coordinates ``q`` (at rest)."""
@@ -179,11 +248,25 @@ class NsbGenerator:
             h = s.gain * self._w_inv[:, None] * t.curvature[self._free_grid]
             sigma, H = (-g, h) if sigma is None else (sigma - g, H + h)
         if sigma is not None:
-            N = self._eye - J_pinv @ J_f
+            # damped, J⁺J is no projector: the exact one keeps the subtasks off the task
+            N = self._eye - (J_pinv @ J_f if self.last_damping == 0.0
+                             else task_projector(J_f, self._w_inv))
             null = np.linalg.solve(self._eye + dt_s * (N @ H), delta + dt_s * (N @ sigma)) - delta
             excess = max(math.sqrt(float(null[:3] @ null[:3])) / (dt_s * cfg.null_space_speed_m_s),
                          float(np.max(np.abs(null[3:]))) / (dt_s * cfg.null_space_rate_rad_s))
             delta = delta + (null / excess if excess > 1.0 else null)
+        d = delta.tolist()
+        z_d = float(self._xi[2])
+        floor_held = d[2] < 0.0 and z_d + d[2] < cfg.min_altitude_m
+        if floor_held:  # down to the floor, or from below it not at all
+            d[2] = delta[2] = max(d[2], min(0.0, cfg.min_altitude_m - z_d))
+        speed = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) / dt_s
+        rate = max(map(abs, d[3:])) / dt_s
+        excess = max(speed / cfg.max_speed_m_s, rate / cfg.max_rate_rad_s)
+        if excess > 1.0:
+            delta = delta / excess
+        self._status = _StepStatus(J_f, q[:3].copy(), norm, self.last_damping, speed, rate,
+                                   excess > 1.0, floor_held)
         xi_dot = delta / dt_s
         alpha = dt_s / (cfg.accel_filter_tau_s + dt_s)
         self._xi_ddot += alpha * ((xi_dot - self._xi_dot) / dt_s - self._xi_ddot)
@@ -195,3 +278,39 @@ class NsbGenerator:
             p_W_Bd=xi[:3], v_W_Bd=xd[:3], a_W_Bd=xdd[:3],
             psi_d=float(xi[3]), psi_dot_d=float(xd[3]), psi_ddot_d=float(xdd[3]),
             eta_d=xi[4:], eta_dot_d=xd[4:], eta_ddot_d=xdd[4:], e_e=e_e, subtask_values=values)
+
+    def degradations(self, obstacle_names: Sequence[str] = ()) -> tuple[str, ...]:
+        """What is degraded at the last step, one line each for the diagnostics (empty: nothing):
+        the arm near singular, J⁺ damped, the measured UAV inside an obstacle's r (named by
+        ``obstacle_names`` in the configured order, else numbered from 1), the end-effector
+        reference out of reach (e_e clipped, the reference rate-limited or held at the floor).
+        Each line reads "<what> (<numbers>)": the part before " (" is fixed, a key for it.
+        Cheap (one 3×n SVD); reads one snapshot of the last step, so any thread may call it."""
+        st = self._status
+        if st is None:
+            return ()
+        cfg = self.config
+        out = []
+        sigma_arm = float(np.linalg.svd(st.J_f[:, 4:], compute_uv=False)[-1])
+        if sigma_arm < cfg.arm_singular_threshold:
+            out.append(f"arm near singular (σ_min {sigma_arm:.2g} m/rad < "
+                       f"{cfg.arm_singular_threshold:g})")
+        if st.damping > 0.0:
+            out.append(f"J⁺ damped, end-effector task not exact (ρ {math.sqrt(st.damping):.3f})")
+        for i, o in enumerate(cfg.subtasks.obstacle_avoidance.obstacles):
+            d = float(np.linalg.norm(st.p_W_B - o.center_m))
+            if d < o.safety_distance_m:
+                name = obstacle_names[i] if i < len(obstacle_names) else str(i + 1)
+                out.append(f"UAV inside obstacle {name}'s r ({d:.3f} m < "
+                           f"{o.safety_distance_m:g} m)")
+        if st.error_m > cfg.max_error_m:
+            out.append(f"end-effector reference out of reach: error clipped for the feedback "
+                       f"({st.error_m:.2f} m > max_error_m {cfg.max_error_m:g})")
+        if st.rate_limited:
+            out.append(f"end-effector reference out of reach: reference rate limited (UAV "
+                       f"{st.speed_m_s:.2f} m/s asked, max {cfg.max_speed_m_s:g}; yaw/joints "
+                       f"{st.rate_rad_s:.2f} rad/s asked, max {cfg.max_rate_rad_s:g})")
+        if st.floor_held:
+            out.append(f"end-effector reference out of reach: UAV reference held at the floor "
+                       f"(min_altitude_m {cfg.min_altitude_m:g})")
+        return tuple(out)

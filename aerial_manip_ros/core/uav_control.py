@@ -11,7 +11,9 @@ Adaptive laws (projected onto physical bounds, see :mod:`.adaptive`):
 m̂̇ = −γ_m·e₂ᵀa (eq. 22), F̂̇_q = γ_Fq ⊙ e₂ (eq. 23).
 
 Safety limits outside the paper: the tilt of F_W is limited to ``max_tilt_rad`` (its horizontal
-part is scaled down) and the thrust is clamped to ``thrust_range_N``.
+part is scaled down; a force asked downward keeps an upward F_z of 1 mN) and the thrust is
+clamped to ``thrust_range_N``. :meth:`UavPositionController.degradations` names, for the
+diagnostics, a limit that bound the last command and an estimate held at its projection bound.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .adaptive import projected_step
+from .adaptive import bound_message, projected_step
 from .params import param, require, require_bounds
 from .rotations import thrust_axis, thrust_direction_to_euler_zxy
 
@@ -73,6 +75,7 @@ class UavPositionController:
         self.g = gravity_m_s2
         self.m_hat = config.m_hat0_kg
         self.Fq_hat = np.zeros(3)
+        self._last: tuple[float, float, float, bool] | None = None  # see degradations()
         self.reconfigure(config)
 
     def reconfigure(self, config: UavControlConfig) -> None:
@@ -105,16 +108,46 @@ class UavPositionController:
         cfg = self.config
         a, e1, e2 = self.nominal_acceleration(p, v, p_d, v_d, a_d)
         F = self.m_hat * a - self.Fq_hat
+        Fz_asked = float(F[2])
         F[2] = max(F[2], 1e-3)
         horizontal = math.hypot(F[0], F[1])
-        if horizontal > F[2] * self._tan_tilt:
+        tilt_limited = horizontal > F[2] * self._tan_tilt
+        if tilt_limited:
             F[:2] *= F[2] * self._tan_tilt / horizontal
         b3 = F / np.linalg.norm(F)
         roll_d, pitch_d = thrust_direction_to_euler_zxy(b3, yaw_d)
         lo, hi = cfg.thrust_range_N
-        thrust = min(max(float(thrust_axis(*euler_zxy) @ F), lo), hi)
+        thrust_asked = float(thrust_axis(*euler_zxy) @ F)
+        thrust = min(max(thrust_asked, lo), hi)
+        self._last = (thrust_asked, horizontal, Fz_asked, tilt_limited)
         self.m_hat = projected_step(self.m_hat, -cfg.gamma_m * float(e2 @ a), dt_s, self._m_lo,
                                     self._m_hi)
         self.Fq_hat = projected_step(self.Fq_hat, self._gamma_Fq * e2, dt_s, -cfg.Fq_bound_N,
                                      cfg.Fq_bound_N)
         return UavCommand(thrust, roll_d, pitch_d, yaw_d, F, e1, e2)
+
+    def degradations(self) -> tuple[str, ...]:
+        """What bounded the last command or is held at a bound, one line each for the
+        diagnostics (empty: nothing): the thrust clamp, the tilt limit, m̂ and each adapting
+        component of F̂_q on its projection bound. Each line reads "<what> (<numbers>)". Cheap;
+        reads values the step stored."""
+        cfg = self.config
+        out = []
+        if self._last is not None:
+            thrust_asked, horizontal, Fz_asked, tilt_limited = self._last
+            lo, hi = cfg.thrust_range_N
+            if thrust_asked > hi or thrust_asked < lo:
+                limit, which = (hi, "upper") if thrust_asked > hi else (lo, "lower")
+                out.append(f"thrust saturated at its {which} limit (asked {thrust_asked:.1f} N, "
+                           f"limit {limit:g} N)")
+            if tilt_limited:
+                out.append(f"force tilt limited (asked "
+                           f"{math.degrees(math.atan2(horizontal, Fz_asked)):.0f}°, max "
+                           f"{math.degrees(cfg.max_tilt_rad):.0f}°)")
+        if cfg.gamma_m > 0.0:
+            out.append(bound_message("m̂", self.m_hat, self._m_lo, self._m_hi, "kg"))
+        if cfg.Fq_bound_N > 0.0:
+            out += [bound_message(f"F̂_q {axis}", float(value), -cfg.Fq_bound_N, cfg.Fq_bound_N, "N")
+                    for axis, value, gamma in zip("xyz", self.Fq_hat, cfg.gamma_Fq, strict=True)
+                    if gamma > 0.0]
+        return tuple(m for m in out if m)

@@ -4,10 +4,12 @@ For each obstacle j with centre c_j, activation distance R_j and safety distance
 D = ‖p − c_j‖² and u = (D − R²)/(D − r²):  f_j = (min{0, u})², f_ob = Σ_j f_j.
 f_j is C¹ at d = R (both f and ∇f vanish there), so the subtask switches on smoothly, and grows
 steeply as d → r. The paper leaves the gradient at zero for d ≤ r (eq. 14), which stops
-pushing exactly when the UAV is in the most danger; here D is clamped at r² + ε(R² − r²), so
-inside that shell (just outside r) f, ∇f and the curvature keep their values at the shell,
-applied along p − c_j: the UAV keeps being pushed out at the strongest level (not at all only
-at p = c_j exactly, where no direction is defined).
+pushing exactly when the UAV is in the most danger; here D is clamped at D_c = r² + ε(R² − r²),
+so inside that shell (just outside r) s and u'(D) keep their values at the shell and the push is
+applied along p − c_j: the UAV keeps being pushed out at the strongest level per unit distance,
+and ‖∇f‖ never exceeds its value on the shell (finite and bounded everywhere). At p = c_j
+exactly, where p − c_j has no direction, the push is that of the top of the shell (p − c_j
+taken as (0, 0, √D_c)): straight up, away from the ground, rather than none at all.
 ∇_p f_j = 2·s·u'(D)·2(p − c), with s = min{0, u} and u'(D) = (R² − r²)/(D − r²)²; the curvature
 is the Gauss–Newton 2∇s∇sᵀ (PSD).
 """
@@ -69,7 +71,11 @@ class ObstacleAvoidanceSubtask(Subtask):
             D = float(dp @ dp)
             if D >= R2:
                 continue
-            D = max(D, r2 + self._eps * (R2 - r2))
+            D_c = r2 + self._eps * (R2 - r2)
+            if D < D_c:
+                if D == 0.0:  # at the centre: no direction, push up
+                    dp = np.array([0.0, 0.0, np.sqrt(D_c)])
+                D = D_c
             s = (D - R2) / (D - r2)
             grad_s = (R2 - r2) / (D - r2) ** 2 * 2.0 * dp
             value += s * s
