@@ -1,44 +1,74 @@
 """The arm's DYNAMIXEL bus: XM430-W350 servos in current control, through dynamixel_sdk; no ROS.
 
 :class:`Xm430Bus` is a plain object whose methods are all called from one thread: the SDK's
-port and packet handlers are not thread-safe. :class:`Xm430BusRunner` owns that thread: it opens
-the bus, runs :meth:`Xm430Bus.cycle` at ``rate_hz`` on absolute deadlines with the newest torque
+port and packet handlers are not thread-safe. :class:`Xm430BusRunner` owns that thread (at
+SCHED_FIFO ``realtime_priority`` where the OS allows; refused: one warning): it opens the bus,
+runs :meth:`Xm430Bus.cycle` at ``rate_hz`` on absolute deadlines with the newest torque
 command, and shuts the bus down safely on any exit. Register facts are in :mod:`.xm430_table`,
 the torque–current model and the units in :mod:`aerial_manip_ros.core.servo_model`.
 
 Start-up (:meth:`Xm430Bus.open`), every failure an :class:`Xm430BusError` naming the servo and
 the register: open the port at ``baud``; per servo PING (no reply: missing id) and Model Number
-(0) = 1020, Firmware Version (6) ≥ 38 when the Bus Watchdog is used; Hardware Error Status (70)
-must be 0 (or the servo is rebooted when ``reboot_on_error``); then, with the torque off:
-Torque Enable (64) = 0, Return Delay Time (9) = 0, Operating Mode (11) = 0 (current), Current
-Limit (38), Bus Watchdog (98) = 0 (clears a trip) then its value, Goal Current (102) = 0 (the mode
-switch has set it to Current Limit), each read back. A first sync read seeds the positions (the
-multi-turn count restarts within one turn at power-on: the zero's turn nearest the reading is
-taken, so each joint must be within ±π of its zero) and checks the safety limits. The fast sync
-read is probed if configured. Torque Enable = 1 on every servo comes last, read back —
-or, with ``open(torque=False)``, later: :meth:`Xm430Bus.enable_torque` reads the joints again
-(they may have moved while limp), checks the safety limits and enables the torque;
-:meth:`Xm430Bus.disable_torque` turns it off again with the port left open (a managed node's
-configure, activate and deactivate).
+(0) = 1020, Firmware Version (6) ≥ 38 when the Bus Watchdog is used, Shutdown (63) (which
+Hardware Error Status bits turn its torque off); Hardware Error Status (70) must have no bit of
+the Shutdown set (or the servo is rebooted when ``reboot_on_error``; a bit outside it is
+reported and tolerated); then, with the torque off: Torque Enable (64) = 0, Return Delay Time
+(9) = 0, Operating Mode (11) = 0 (current), Current Limit (38), Bus Watchdog (98) = 0 (clears a
+trip) then its value, Goal Current (102) = 0 (the mode switch has set it to Current Limit), each
+read back. A first sync read seeds the positions (the multi-turn count restarts within one turn
+at power-on: the zero's turn nearest the reading is taken, so each joint must be within ±π of
+its zero) and checks the safety limits. The fast sync read is probed if configured. Torque
+Enable = 1 on every servo comes last, read back — or, with ``open(torque=False)``, later:
+:meth:`Xm430Bus.enable_torque` configures again a servo that restarted or whose watchdog
+tripped, refuses one with a latched shutdown error, reads the joints again (they may have moved
+while limp), checks the safety limits and enables the torque; :meth:`Xm430Bus.disable_torque`
+turns it off again with the port left open (a managed node's configure, activate and
+deactivate).
 
-A cycle (:meth:`Xm430Bus.cycle`): one sync read (0x82) or fast sync read (0x8A) of Present
-Current, Velocity and Position (126–135) of every servo, then one sync write (0x83) of Goal
-Current (102) computed by the servo model from the joint torques (direction applied, clamped to
-the Current Limit in LSB, a non-finite torque written as 0 and counted). The status packets are
-received with the SDK's packet handler (``syncReadTx`` + ``rxPacket``: its framing, CRC check and
-byte unstuffing; each wait for a packet sleeps in select() first, as the SDK's own wait spins
-holding the GIL) rather than ``GroupSyncRead``, because ``GroupSyncRead.rxPacket`` stops at the
-first servo that does not answer and then reports every servo unavailable, and drops the error
-byte of each status packet. Servos that gave no valid status packet are asked again once, with a
-sync read of only them; still missing, the joint is *stale* in the reading (last values kept) and
-its consecutive failures counted; ``max_consecutive_failures`` in a row stop the bus (torque off
-on every servo, :class:`Xm430BusError`). A fresh position outside ``limits_rad`` does the same.
+A cycle (:meth:`Xm430Bus.cycle`): one sync read (0x82) or fast sync read (0x8A) of addresses
+120–135 of every servo — Realtime Tick, Moving, Moving Status, Present PWM, Present Current,
+Velocity and Position; the tick and the three bytes after it cost 6 bytes a servo (0.18 ms a
+cycle for 3 servos at 1 Mbit/s) and are what shows a restarted servo at once — then one sync
+write (0x83) of Goal Current (102) computed by the servo model from the joint torques
+(direction applied, clamped to the Current Limit in LSB, a non-finite torque written as 0 and
+counted). The status packets are received with the SDK's packet handler (``syncReadTx`` +
+``rxPacket``: its framing, CRC check and byte unstuffing; every read of the port — PING, READ
+and WRITE replies too — sleeps in select() for the next byte, as the SDK's own wait spins
+holding the GIL) rather than ``GroupSyncRead``,
+because ``GroupSyncRead.rxPacket`` stops at the first servo that does not answer and then
+reports every servo unavailable, and drops the error byte of each status packet.
 
-Errors: a status packet with the Alert bit (0x80), and every 1/``error_poll_hz`` s, trigger a
-sync read of Hardware Error Status (70) and one of Bus Watchdog (98): the error bits are decoded
-and a latched error reported (reading, state, a warning); a tripped Bus Watchdog (−1) likewise.
-Only with ``reboot_on_error`` is the servo recovered: every Goal Current to 0, REBOOT (0x08) for
-a hardware error, then the start-up configuration re-applied and the torque enabled again.
+Faults, each reported in the reading, in :meth:`Xm430Bus.state` (``problems``: one line per
+joint that is not healthy, ``severe`` when the joint is not under control; ``events``: the
+recent actions taken) and in the log:
+
+- *No valid reply* (silence, a CRC error — counted in ``corrupt_replies`` —, a status error):
+  the servos that gave none are asked again once, with a sync read of only them; still
+  missing, the joint is *stale* in the reading (last values kept) and its consecutive failures
+  counted; ``max_consecutive_failures`` in a row stop the bus (torque off on every servo,
+  :class:`Xm430BusError`). A fresh position outside ``limits_rad`` does the same.
+- *Hardware errors*: a status packet with the Alert bit (0x80) from a servo with no known error,
+  and every 1/``error_poll_hz`` s, trigger a poll — sync reads of Torque Enable (64), Hardware
+  Error Status (70) and Bus Watchdog (98). A bit in the servo's Shutdown (63) is a latched
+  shutdown: the torque is off (the servo did it), reported until REBOOT, which the driver sends
+  only with ``reboot_on_error`` (every Goal Current to 0, REBOOT, start-up configuration again,
+  torque on). A bit outside the Shutdown set (input voltage, with the default 0x34) is reported
+  as a warning only: the torque stays on, the servo keeps being commanded, no REBOOT.
+- *A restarted servo* (its power lost and back; its RAM, Torque Enable and Bus Watchdog
+  included, at the defaults, its position count folded into one turn): its Realtime Tick did
+  not advance with the host's clock (by more than 50 ms, modulo its wrap) — confirmed by reading
+  Torque Enable and Bus Watchdog, a false alarm only re-references the tick — or the poll finds
+  the torque off without a shutdown error or the Bus Watchdog at 0: the joint is reported
+  "torque off: servo restarted" in that cycle, its position re-seeded, and with
+  ``recover_power_loss`` (default) configured again (start-up configuration, seed) and its
+  torque enabled within the same cycle; without, it stays limp and reported until the next
+  :meth:`~Xm430Bus.enable_torque`. A limp joint is never reported healthy.
+- *A tripped Bus Watchdog* (the host silent longer than ``bus_watchdog_ms``: the servo stopped,
+  Goal Current read-only): a gap of more than half the watchdog between two of the cycle's
+  instructions triggers the poll at once, which re-arms the watchdog (0, then its value: no
+  REBOOT) and says so, with the length of the gap.
+- *Saturation*: a joint whose commanded current sits at its Current Limit for more than
+  ``saturation_report_s`` is reported (a warning; the bus keeps running).
 
 Shutdown (:meth:`Xm430Bus.close`, the context manager, or a fatal error): Goal Current 0 to every
 servo (one sync write, then an acknowledged write each), then Torque Enable 0 to every servo,
@@ -54,6 +84,7 @@ import math
 import select
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NoReturn
@@ -61,7 +92,7 @@ from typing import NoReturn
 import numpy as np
 from dynamixel_sdk import GroupSyncWrite, PacketHandler, PortHandler
 from dynamixel_sdk.protocol2_packet_handler import PKT_ERROR, PKT_ID, PKT_LENGTH_H, PKT_LENGTH_L
-from dynamixel_sdk.robotis_def import BROADCAST_ID, COMM_SUCCESS
+from dynamixel_sdk.robotis_def import BROADCAST_ID, COMM_RX_CORRUPT, COMM_SUCCESS
 
 from ..core.params import load, param, require, section, to_dict
 from ..core.servo_model import (
@@ -78,7 +109,7 @@ from ..core.servo_model import (
     unwrap_ticks,
     velocity_rad_s,
 )
-from .timing import ThrottledLog, next_deadline
+from .timing import ThrottledLog, make_thread_realtime, next_deadline
 from .xm430_table import (
     BUS_WATCHDOG,
     BUS_WATCHDOG_MAX,
@@ -96,11 +127,16 @@ from .xm430_table import (
     MODEL_NUMBER_XM430_W350,
     OPERATING_MODE,
     OPERATING_MODE_CURRENT,
+    REALTIME_TICK,
+    REALTIME_TICK_MODULUS,
     RETURN_DELAY_TIME,
+    SHUTDOWN,
+    SHUTDOWN_DEFAULT,
     STATUS_ALERT,
     SUPPORTED_BAUDS,
     TORQUE_ENABLE,
     Register,
+    decode_feedback,
     describe_hardware_error,
     describe_status_error,
 )
@@ -110,6 +146,12 @@ _REBOOT_TIMEOUT_S = 2.0  # wait for a rebooted servo to answer PING again
 _WARN_INTERVAL_S = 1.0
 _START_TIMEOUT_S = 10.0
 _STOP_TIMEOUT_S = 5.0
+_TICK_TOLERANCE_MS = 50.0
+"""Realtime Tick may differ this much from the host's clock between two replies before the
+servo is suspected of a restart (the reply's and the host's stamps are a few ms apart, more in
+a host stall; a false alarm costs two reads and re-references the tick)."""
+_RECOVERY_RETRY_S = 0.5  # a failed recovery of a restarted servo is tried again after this
+_EVENTS_KEPT = 32
 
 
 @dataclass(frozen=True)
@@ -175,6 +217,16 @@ class Xm430BusConfig:
                                                        "answer it at start-up, else sync read")
     reply_timeout_ms: float = param(5.0, units="ms", min=0.5, max=100.0,
                                     description="wait for the status packets of a cycle's read")
+    recover_power_loss: bool = param(True, description=(
+        "a servo that restarted (power lost and back: torque off, RAM at its defaults) is "
+        "configured again and its torque enabled at once; false: it stays limp, reported as an "
+        "error, until the next torque-on (activate)"))
+    saturation_report_s: float = param(1.0, units="s", positive=True, max=60.0, description=(
+        "a joint whose Goal Current sits at its Current Limit longer than this is reported "
+        "(warning; the bus keeps running)"))
+    realtime_priority: int = param(0, min=0, max=99, read_only=True, description=(
+        "SCHED_FIFO priority of the bus thread (0: normal scheduling; refused by the OS: one "
+        "warning, normal scheduling)"))
     servo_model: ServoModelConfig = section(ServoModelConfig, "torque ↔ current of the servos")
 
     def __post_init__(self) -> None:
@@ -220,11 +272,36 @@ class JointReading:
     age_s: np.ndarray
     hardware_error: tuple[int, ...]
     watchdog_tripped: tuple[bool, ...]
+    torque_enabled: tuple[bool, ...] = ()  # as the driver knows it after this cycle's read
+    restarted: tuple[bool, ...] = ()  # restarted (power lost), limp until recovered
+    saturated_s: np.ndarray | None = None  # how long each Goal Current has sat at the limit
 
     @property
     def ok(self) -> bool:
-        """No joint stale, no hardware error, no tripped watchdog."""
-        return not (any(self.stale) or any(self.hardware_error) or any(self.watchdog_tripped))
+        """No joint stale, no hardware error, no tripped watchdog, no restarted servo, the
+        torque on everywhere."""
+        return not (any(self.stale) or any(self.hardware_error) or any(self.watchdog_tripped)
+                    or any(self.restarted) or not all(self.torque_enabled))
+
+
+@dataclass(frozen=True)
+class JointProblem:
+    """Why one joint is not healthy: ``severe`` when it is not under control (torque off, a
+    latched shutdown, a tripped watchdog), else a warning (stale, saturated, an error bit
+    outside the Shutdown set). ``text`` names the joint and the servo."""
+
+    name: str
+    servo_id: int
+    severe: bool
+    text: str
+
+
+@dataclass(frozen=True)
+class BusEvent:
+    """An action the driver took or a change it saw (``stamp_s``: time.monotonic())."""
+
+    stamp_s: float
+    text: str
 
 
 @dataclass(frozen=True)
@@ -246,10 +323,18 @@ class Xm430BusState:
     poll_failures: int  # servos that did not answer an error poll
     hardware_error: tuple[int, ...]
     watchdog_tripped: tuple[bool, ...]
-    torque_enabled: tuple[bool, ...]  # as last written; off once a hardware error is seen
+    torque_enabled: tuple[bool, ...]  # as last written; off once a shutdown or restart is seen
     reboots: int
-    recoveries: int
+    recoveries: int  # servos brought back (REBOOT after an error, or after a restart)
     last_error: str | None
+    corrupt_replies: int = 0  # status packets whose CRC failed
+    restarts: int = 0  # servos seen restarted (power lost and back)
+    restarted: tuple[bool, ...] = ()  # restarted and not (yet) recovered: limp
+    tick_false_alarms: int = 0  # Realtime Tick jumps that a read showed were no restart
+    watchdog_rearms: int = 0
+    saturated_s: tuple[float, ...] = ()  # how long each Goal Current has sat at the limit
+    problems: tuple[JointProblem, ...] = ()  # every joint that is not healthy, and why
+    events: tuple[BusEvent, ...] = ()  # the newest actions and changes, oldest first
 
 
 @dataclass
@@ -266,8 +351,23 @@ class _Joint:
     failures: int = 0
     last_failure: str | None = None
     hardware_error: int = 0
+    shutdown_mask: int = SHUTDOWN_DEFAULT  # Shutdown (63): the error bits that turn the torque off
     watchdog_tripped: bool = False
     torque_enabled: bool = False
+    tick: int | None = None  # Realtime Tick of the last fresh reply, and its host time
+    tick_s: float = 0.0
+    restarted: bool = False  # restarted (power lost and back), not recovered yet
+    restart_reason: str = ""
+    reseed: bool = False  # the position count restarted: seed the zero's turn again
+    recover_after_s: float = 0.0
+    recovery_failure: str | None = None
+    saturated_since_s: float | None = None
+    saturation_reported: bool = False
+
+    @property
+    def latched(self) -> int:
+        """The bits of the hardware error that shut the servo down."""
+        return self.hardware_error & self.shutdown_mask
 
     @property
     def id(self) -> int:
@@ -287,6 +387,20 @@ class _Replies:
     missing: dict[int, str] = field(default_factory=dict)
 
 
+class _SleepingPort(PortHandler):
+    """The SDK's port, whose reads sleep in select() until a byte arrives or the packet timeout
+    ends: the SDK's receive loop polls the port holding the GIL, which starves every other thread
+    of the process (ROS executor, twin) while a servo is slow or silent — and a SCHED_FIFO bus
+    thread would starve its whole core."""
+
+    def readPort(self, length: int) -> bytes:  # noqa: N802 (the SDK's name)
+        if not self.ser.in_waiting:
+            remaining_ms = self.packet_timeout - self.getTimeSinceStart()
+            if remaining_ms > 0.0:
+                select.select([self.ser.fileno()], [], [], remaining_ms / 1000.0)
+        return super().readPort(length)
+
+
 class Xm430Bus:
     """The arm's XM430 bus; see the module docstring. Every method is called from one thread
     (the one that called :meth:`open`)."""
@@ -299,6 +413,7 @@ class Xm430Bus:
         self._joints = [_Joint(j, current_limit_lsb(j.current_limit_A))
                         for j in self.config.joints]
         self.names: tuple[str, ...] = tuple(j.name for j in self.config.joints)
+        self._watchdog_s = self.config.bus_watchdog_ms / 1000.0
         self._port = None
         self._ph = None
         self._goal_writer = None
@@ -308,18 +423,26 @@ class Xm430Bus:
         self._failed: Xm430BusError | None = None
         self._fast = False
         self._sdk_fast = False
+        self._torque_wanted = False  # between a torque-on and a torque-off of the driver
         self._next_poll_s = 0.0
+        self._last_tx_s = 0.0  # the cycle's last instruction packet
+        self._max_gap_s = 0.0  # longest silence between two of them since the last poll
         self._cycles = 0
         self._read_retries = 0
         self._nonfinite = 0
         self._clamped = 0
         self._write_failures = 0
         self._alerts = 0
+        self._corrupt = 0
         self._error_polls = 0
         self._poll_failures = 0
         self._reboots = 0
         self._recoveries = 0
+        self._restarts = 0
+        self._tick_false_alarms = 0
+        self._watchdog_rearms = 0
         self._last_error: str | None = None
+        self._events: deque[BusEvent] = deque(maxlen=_EVENTS_KEPT)
         self._throttle = ThrottledLog(self._log, _WARN_INTERVAL_S)
 
     # --- life cycle --------------------------------------------------------------------------
@@ -334,7 +457,7 @@ class Xm430Bus:
             raise Xm430BusError("bus already opened (a closed bus cannot be reopened)")
         cfg = self.config
         self._owner = threading.current_thread()
-        self._port = PortHandler(cfg.port)
+        self._port = _SleepingPort(cfg.port)
         self._ph = PacketHandler(cfg.protocol)
         try:
             opened = self._port.setBaudRate(cfg.baud)  # opens the port
@@ -363,12 +486,19 @@ class Xm430Bus:
         """Torque Enable = 1 on every servo, read back, after a fresh read of every joint
         within its safety limits (a joint may have moved while its torque was off; the sync
         read tried ``max_consecutive_failures`` times, at least 3, while a servo does not
-        answer). Raises Xm430BusError, with Goal Current 0 and the torque off again on every
-        servo (best effort) and the bus still open, when a step fails. The first :meth:`cycle`
-        is then due within ``bus_watchdog_ms``."""
+        answer). Every servo is configured again first (one may have restarted while limp: its
+        Goal Current would be at Current Limit, its watchdog off) and its position seeded again;
+        one with a latched shutdown error is refused (rebooted with ``reboot_on_error``).
+        Raises Xm430BusError, with Goal Current 0 and the torque off again on every servo (best
+        effort) and the bus still open, when a step fails. The first :meth:`cycle` is then due
+        within ``bus_watchdog_ms``."""
         self._require_running("enable_torque")
         try:
             try:
+                for j in self._joints:
+                    self._check_hardware_error(j, "before Torque Enable")
+                    self._configure(j)
+                    j.reseed = True
                 # as many tries as the cycle tolerates missed replies in a row: a stalled
                 # servo (or emulator) is no fault until then
                 for attempt in range(max(_ATTEMPTS, self.config.max_consecutive_failures)):
@@ -379,16 +509,19 @@ class Xm430Bus:
                         break
                 now = time.monotonic()
                 for j in self._joints:
-                    self._update(j, self._reply_of(j, replies, "before Torque Enable"), now)
+                    self._take(j, self._reply_of(j, replies, "before Torque Enable"), now)
                     self._require_within_limits(j, "", "torque left off")
+                self._torque_wanted = True
                 for j in self._joints:
                     self._enable(j)
+                    j.restarted, j.recovery_failure = False, None
             except OSError as err:  # serial.SerialException included
                 raise Xm430BusError(f"I/O error on {self.config.port}: {err}") from err
         except Xm430BusError as err:
             self._last_error = str(err)
             self._stop_servos()
             raise
+        self._last_tx_s, self._max_gap_s = time.monotonic(), 0.0
         self._log.info("XM430 bus on %s: torque on", self.config.port)
 
     def disable_torque(self) -> None:
@@ -434,6 +567,7 @@ class Xm430Bus:
     def state(self) -> Xm430BusState:
         """A snapshot of the counters (call it from the bus thread)."""
         js = self._joints
+        now = time.monotonic()
         return Xm430BusState(
             open=self.is_open, fast_sync_read=self._fast, cycles=self._cycles,
             read_retries=self._read_retries, failures=tuple(j.failures for j in js),
@@ -445,7 +579,52 @@ class Xm430Bus:
             hardware_error=tuple(j.hardware_error for j in js),
             watchdog_tripped=tuple(j.watchdog_tripped for j in js),
             torque_enabled=tuple(j.torque_enabled for j in js), reboots=self._reboots,
-            recoveries=self._recoveries, last_error=self._last_error)
+            recoveries=self._recoveries, last_error=self._last_error,
+            corrupt_replies=self._corrupt, restarts=self._restarts,
+            restarted=tuple(j.restarted for j in js),
+            tick_false_alarms=self._tick_false_alarms, watchdog_rearms=self._watchdog_rearms,
+            saturated_s=tuple(self._saturated_s(j, now) for j in js),
+            problems=tuple(p for j in js for p in self._problems(j, now)),
+            events=tuple(self._events))
+
+    def _problems(self, j: _Joint, now: float) -> list[JointProblem]:
+        """Why ``j`` is not healthy (its torque off counts only while the driver wants it
+        on)."""
+        out: list[JointProblem] = []
+
+        def add(severe: bool, text: str) -> None:
+            out.append(JointProblem(j.cfg.name, j.id, severe, f"{j.cfg.name} (servo {j.id}): "
+                                                              f"{text}"))
+
+        if j.latched:
+            add(True, f"{HARDWARE_ERROR_STATUS} = {describe_hardware_error(j.hardware_error)}: "
+                      f"torque off by the servo, latched until REBOOT"
+                      + ("" if self.config.reboot_on_error else " (reboot_on_error is false)"))
+        elif j.hardware_error:
+            add(False, f"{HARDWARE_ERROR_STATUS} = {describe_hardware_error(j.hardware_error)}, "
+                       f"not in its {SHUTDOWN} set 0x{j.shutdown_mask:02X}: torque stays on")
+        if j.restarted:
+            add(True, f"torque off: servo restarted ({j.restart_reason}); "
+                      + (f"recovery failed: {j.recovery_failure}" if j.recovery_failure
+                         else "recovering" if self.config.recover_power_loss
+                         else "recover_power_loss is false: limp until the next torque-on"))
+        if j.watchdog_tripped:
+            add(True, f"{BUS_WATCHDOG} tripped: the servo stopped")
+        if self._torque_wanted and not j.torque_enabled and not (j.latched or j.restarted):
+            add(True, "torque off")
+        if j.consecutive:
+            add(False, f"stale: no valid reply in {j.consecutive} cycle(s) (last: "
+                       f"{j.last_failure}; the bus stops after "
+                       f"{self.config.max_consecutive_failures})")
+        saturated = self._saturated_s(j, now)
+        if saturated > self.config.saturation_report_s:
+            add(False, f"current limit saturated for {saturated:.1f} s "
+                       f"({j.cfg.current_limit_A} A)")
+        return out
+
+    @staticmethod
+    def _saturated_s(j: _Joint, now: float) -> float:
+        return 0.0 if j.saturated_since_s is None else now - j.saturated_since_s
 
     # --- start-up ----------------------------------------------------------------------------
 
@@ -453,24 +632,18 @@ class Xm430Bus:
         for j in self._joints:
             self._identify(j)
         for j in self._joints:
-            hes = self._read(j, HARDWARE_ERROR_STATUS)
-            if hes:
-                if not self.config.reboot_on_error:
-                    raise Xm430BusError(
-                        f"{j.label}: {HARDWARE_ERROR_STATUS} = {describe_hardware_error(hes)}, "
-                        f"latched until REBOOT: power-cycle the servo or set reboot_on_error",
-                        servo_id=j.id, register=HARDWARE_ERROR_STATUS)
-                self._log.warning("%s: %s = %s at start-up: rebooting it", j.label,
-                                  HARDWARE_ERROR_STATUS, describe_hardware_error(hes))
-                self._reboot(j)
+            self._check_hardware_error(j, "at start-up")
         for j in self._joints:
             self._configure(j)
         self._seed(self._joints)
         self._fast = self.config.use_fast_sync_read and self._probe_fast()
         if torque:
+            self._torque_wanted = True
             for j in self._joints:
                 self._enable(j)
-        self._next_poll_s = time.monotonic() + 1.0 / self.config.error_poll_hz
+        now = time.monotonic()
+        self._next_poll_s = now + 1.0 / self.config.error_poll_hz
+        self._last_tx_s, self._max_gap_s = now, 0.0
 
     def _identify(self, j: _Joint) -> None:
         cfg = self.config
@@ -493,7 +666,31 @@ class Xm430Bus:
             raise Xm430BusError(f"{j.label}: {FIRMWARE_VERSION} is {firmware}: {BUS_WATCHDOG} "
                                 f"needs v{BUS_WATCHDOG_MIN_FIRMWARE} or later (or set "
                                 f"bus_watchdog_ms: 0)", servo_id=j.id, register=BUS_WATCHDOG)
-        self._log.info("%s: XM430-W350, firmware v%d", j.label, firmware)
+        j.shutdown_mask = self._read(j, SHUTDOWN)
+        self._log.info("%s: XM430-W350, firmware v%d, %s 0x%02X", j.label, firmware, SHUTDOWN,
+                       j.shutdown_mask)
+
+    def _check_hardware_error(self, j: _Joint, when: str) -> None:
+        """Hardware Error Status of ``j`` now: a bit of its Shutdown set refuses (Xm430BusError)
+        or, with ``reboot_on_error``, reboots it; another bit is reported and tolerated."""
+        j.hardware_error = self._read(j, HARDWARE_ERROR_STATUS)
+        if j.hardware_error and not j.latched:
+            self._event(f"{j.label}: {HARDWARE_ERROR_STATUS} = "
+                        f"{describe_hardware_error(j.hardware_error)} {when}, not in its "
+                        f"{SHUTDOWN} set 0x{j.shutdown_mask:02X}: reported, torque allowed")
+        if not j.latched:
+            return
+        if not self.config.reboot_on_error:
+            raise Xm430BusError(
+                f"{j.label}: {HARDWARE_ERROR_STATUS} = {describe_hardware_error(j.hardware_error)}"
+                f" {when}, latched until REBOOT: power-cycle the servo or set reboot_on_error",
+                servo_id=j.id, register=HARDWARE_ERROR_STATUS)
+        self._log.warning("%s: %s = %s %s: rebooting it", j.label, HARDWARE_ERROR_STATUS,
+                          describe_hardware_error(j.hardware_error), when)
+        self._reboot(j)
+        j.hardware_error = self._read(j, HARDWARE_ERROR_STATUS)
+        self._configure(j)  # its RAM is at the defaults
+        j.reseed = True
 
     def _configure(self, j: _Joint) -> None:
         """The start-up configuration of one servo, torque off, each register read back."""
@@ -523,12 +720,10 @@ class Xm430Bus:
         replies = self._read_feedback(joints, fast=False)
         now = time.monotonic()
         for j in joints:
-            data = self._reply_of(j, replies, f"({FEEDBACK_START}–"
-                                              f"{FEEDBACK_START + FEEDBACK_LENGTH - 1})")
-            ticks = to_signed(int.from_bytes(data[6:10], "little"), 32)
-            j.ticks = ticks
-            j.zero_ticks = nearest_turn_zero(ticks, j.cfg.zero_offset_ticks)
-            self._update(j, data, now)
+            j.reseed = True
+            self._take(j, self._reply_of(j, replies, f"({FEEDBACK_START}–"
+                                                     f"{FEEDBACK_START + FEEDBACK_LENGTH - 1})"),
+                       now)
             self._require_within_limits(j, " at start-up", "move the joint into them, or check "
                                                            "zero_offset_ticks and direction")
 
@@ -537,9 +732,9 @@ class Xm430Bus:
         """``j``'s data in a sync read of its feedback; Xm430BusError naming why it has none."""
         data = replies.data.get(j.id)
         if data is None:
-            raise Xm430BusError(f"{j.label}: no valid reply to the sync read of Present Current/"
-                                f"Velocity/Position {when}: {replies.missing.get(j.id)}",
-                                servo_id=j.id)
+            raise Xm430BusError(f"{j.label}: no valid reply to the sync read of Realtime Tick/"
+                                f"Present Current/Velocity/Position {when}: "
+                                f"{replies.missing.get(j.id)}", servo_id=j.id)
         return data
 
     @staticmethod
@@ -595,7 +790,7 @@ class Xm430Bus:
         js = self._joints
         replies = self._read_feedback(js, fast=self._fast)
         now = time.monotonic()
-        alert = False
+        alert_news = False
         for j in js:
             data = replies.data.get(j.id)
             if data is None:
@@ -606,17 +801,19 @@ class Xm430Bus:
                                            f"({j.last_failure}); joint stale")
                 continue
             j.consecutive = 0
-            self._update(j, data, now)
+            if self._tick_jumped(j, data, now):
+                self._confirm_restart(j)
+            self._take(j, data, now)
             if replies.errors[j.id] & STATUS_ALERT:
-                alert = True
                 self._alerts += 1
+                alert_news = alert_news or not j.hardware_error
         stale = tuple(j.fresh_s != now for j in js)
         for j, is_stale in zip(js, stale, strict=True):
             if j.consecutive >= self.config.max_consecutive_failures:
                 self._fail(Xm430BusError(
-                    f"{j.label}: no valid status packet to the sync read of Present Current/"
-                    f"Velocity/Position in {j.consecutive} consecutive cycles (last: "
-                    f"{j.last_failure}): torque off on every servo", servo_id=j.id))
+                    f"{j.label}: no valid status packet to the sync read of Realtime Tick/"
+                    f"Present Current/Velocity/Position in {j.consecutive} consecutive cycles "
+                    f"(last: {j.last_failure}): torque off on every servo", servo_id=j.id))
             lo, hi = j.cfg.limits_rad
             if not is_stale and not lo <= j.eta_rad <= hi:
                 self._fail(Xm430BusError(
@@ -632,43 +829,125 @@ class Xm430Bus:
                 stamp_s=now, names=self.names, eta_rad=eta, eta_dot_rad_s=eta_dot,
                 current_A=current, tau_est_Nm=tau_est, current_cmd_A=_frozen([math.nan] * len(js)),
                 stale=stale, age_s=age, hardware_error=tuple(j.hardware_error for j in js),
-                watchdog_tripped=tuple(j.watchdog_tripped for j in js))))
-        current_cmd = _frozen(self._write_goal_currents(tau))
-        if alert or now >= self._next_poll_s:
+                watchdog_tripped=tuple(j.watchdog_tripped for j in js),
+                torque_enabled=tuple(j.torque_enabled for j in js),
+                restarted=tuple(j.restarted for j in js),
+                saturated_s=_frozen([self._saturated_s(j, now) for j in js]))))
+        current_cmd = _frozen(self._write_goal_currents(tau, now))
+        stalled = self._watchdog_s > 0.0 and self._max_gap_s > 0.5 * self._watchdog_s
+        if alert_news or stalled or now >= self._next_poll_s:
             try:
                 self._poll_status(now)
             except Xm430BusError as err:
                 self._fail(err)
+        if self.config.recover_power_loss:
+            for j, is_stale in zip(js, stale, strict=True):
+                if j.restarted and not is_stale and now >= j.recover_after_s:
+                    self._recover_restart(j)
         self._cycles += 1
         return JointReading(
             stamp_s=now, names=self.names, eta_rad=eta, eta_dot_rad_s=eta_dot,
             current_A=current, tau_est_Nm=tau_est, current_cmd_A=current_cmd, stale=stale,
             age_s=age, hardware_error=tuple(j.hardware_error for j in js),  # after the poll
-            watchdog_tripped=tuple(j.watchdog_tripped for j in js))
+            watchdog_tripped=tuple(j.watchdog_tripped for j in js),
+            torque_enabled=tuple(j.torque_enabled for j in js),
+            restarted=tuple(j.restarted for j in js),
+            saturated_s=_frozen([self._saturated_s(j, now) for j in js]))
 
-    def _update(self, j: _Joint, data: bytes, now: float) -> None:
-        """Joint values from the 10 bytes of Present Current, Velocity and Position."""
+    def _take(self, j: _Joint, data: bytes, now: float) -> None:
+        """Joint values from the cycle's block (addresses 120–135); the zero's turn seeded again
+        first when the count restarted."""
+        tick, current, velocity, raw = decode_feedback(data)
+        if j.reseed:
+            j.ticks = raw
+            j.zero_ticks = nearest_turn_zero(raw, j.cfg.zero_offset_ticks)
+            j.reseed = False
         d = j.cfg.direction
-        current = to_signed(int.from_bytes(data[0:2], "little"), 16)
-        velocity = to_signed(int.from_bytes(data[2:6], "little"), 32)
-        j.ticks = unwrap_ticks(j.ticks, int.from_bytes(data[6:10], "little"))
+        j.ticks = unwrap_ticks(j.ticks, raw)
         j.eta_rad = ticks_to_rad(j.ticks, j.zero_ticks, d)
         j.eta_dot_rad_s = velocity_rad_s(velocity, d)
         j.current_A = current_from_lsb(current, d)
+        j.tick, j.tick_s = tick, now
         j.fresh_s = now
 
-    def _write_goal_currents(self, tau: np.ndarray) -> list[float]:
+    def _tick_jumped(self, j: _Joint, data: bytes, now: float) -> bool:
+        """Realtime Tick in ``data`` did not advance with the host's clock since ``j``'s last
+        fresh reply (modulo its wrap at 32768 ms): the servo may have restarted."""
+        if j.tick is None:
+            return False
+        advance_ms = (decode_feedback(data)[0] - j.tick) % REALTIME_TICK_MODULUS
+        half = REALTIME_TICK_MODULUS // 2
+        error_ms = (advance_ms - 1000.0 * (now - j.tick_s) + half) % REALTIME_TICK_MODULUS - half
+        return abs(error_ms) > _TICK_TOLERANCE_MS
+
+    def _confirm_restart(self, j: _Joint) -> None:
+        """After a jump of Realtime Tick: Torque Enable and Bus Watchdog of ``j`` say whether
+        its RAM is at the defaults (unanswered: taken as restarted)."""
+        try:
+            torque = self._read(j, TORQUE_ENABLE)
+            watchdog = self._read(j, BUS_WATCHDOG)
+        except Xm430BusError as err:
+            self._restarted(j, f"{REALTIME_TICK} restarted; {err}")
+            return
+        configured = self.config.bus_watchdog_ms // BUS_WATCHDOG_UNIT_MS
+        lost = [f"{TORQUE_ENABLE} reads 0"] if j.torque_enabled and torque == 0 else []
+        if configured and watchdog == 0:
+            lost.append(f"{BUS_WATCHDOG} reads 0, {configured} was written")
+        if lost or j.restarted:
+            self._restarted(j, f"{REALTIME_TICK} restarted, {', '.join(lost) or 'limp'}")
+        else:
+            self._tick_false_alarms += 1
+            self._log.debug("%s: %s jumped, but its RAM is as written: no restart", j.label,
+                            REALTIME_TICK)
+
+    def _restarted(self, j: _Joint, reason: str) -> None:
+        """``j`` restarted (power lost and back): limp, its count to seed again, reported."""
+        j.restarted, j.restart_reason, j.recovery_failure = True, reason, None
+        j.torque_enabled = j.watchdog_tripped = False
+        j.hardware_error = 0  # a power-on clears it (the next poll reads it again)
+        j.reseed = True
+        j.recover_after_s = 0.0
+        self._restarts += 1
+        self._event(f"{j.label}: torque off: servo restarted ({reason})"
+                    + ("" if self.config.recover_power_loss
+                       else "; recover_power_loss is false: left limp"))
+
+    def _recover_restart(self, j: _Joint) -> None:
+        """The start-up configuration, seed and torque on for a restarted servo; a failure is
+        reported and tried again after _RECOVERY_RETRY_S."""
+        try:
+            self._restore(j)
+        except Xm430BusError as err:
+            j.recovery_failure = str(err)
+            j.torque_enabled = False
+            j.recover_after_s = time.monotonic() + _RECOVERY_RETRY_S
+            self._event(f"{j.label}: recovery after the restart failed ({err}): again in "
+                        f"{_RECOVERY_RETRY_S} s")
+            return
+        j.restarted, j.recovery_failure = False, None
+        self._recoveries += 1
+        self._event(f"{j.label}: recovered after its restart: configured again, torque on")
+
+    def _restore(self, j: _Joint) -> None:
+        """Start-up configuration, seed (within the safety limits) and torque on of one servo."""
+        self._configure(j)
+        self._seed([j])
+        self._enable(j)
+
+    def _write_goal_currents(self, tau: np.ndarray, now: float) -> list[float]:
         """One sync write of Goal Current for the joint torques; returns the currents written
-        (joint side, A)."""
+        (joint side, A). Tracks how long each one sits at the Current Limit."""
         writer = self._goal_writer
         writer.clearParam()
         written = []
         for j, t in zip(self._joints, tau, strict=True):
+            saturated = False
             if math.isfinite(t):
                 current = self.model.current_A(float(t))
                 clamped = self.model.current_A(float(t), j.cfg.current_limit_A)
                 if clamped != current:
                     self._clamped += 1
+                    saturated = True
                 lsb = min(max(current_to_lsb(clamped, j.cfg.direction), -j.limit_lsb),
                           j.limit_lsb)
             else:
@@ -676,15 +955,31 @@ class Xm430Bus:
                 self._nonfinite += 1
                 self._warn(f"nonfinite{j.id}", f"{j.label}: torque {t} is not finite: "
                                                f"Goal Current 0 written instead")
+            self._track_saturation(j, saturated, now)
             raw = to_unsigned(lsb, 16)
             writer.addParam(j.id, [raw & 0xFF, raw >> 8])
             written.append(current_from_lsb(lsb, j.cfg.direction))
+        self._note_tx()
         result = writer.txPacket()
         if result != COMM_SUCCESS:
             self._write_failures += 1
             self._warn("write", f"Goal Current sync write failed: "
                                 f"{self._ph.getTxRxResult(result)}")
         return written
+
+    def _track_saturation(self, j: _Joint, saturated: bool, now: float) -> None:
+        if not saturated:
+            if j.saturation_reported:
+                self._event(f"{j.label}: current limit no longer saturated")
+            j.saturated_since_s, j.saturation_reported = None, False
+            return
+        if j.saturated_since_s is None:
+            j.saturated_since_s = now
+        held = now - j.saturated_since_s
+        if held > self.config.saturation_report_s and not j.saturation_reported:
+            j.saturation_reported = True
+            self._event(f"{j.cfg.name} (servo {j.id}): current limit saturated for {held:.1f} s "
+                        f"({j.cfg.current_limit_A} A)")
 
     def _write_zero_goals(self, joints: Sequence[_Joint]) -> None:
         """Goal Current 0 to ``joints`` in one sync write (no status packet)."""
@@ -693,6 +988,13 @@ class Xm430Bus:
         for j in joints:
             writer.addParam(j.id, [0, 0])
         writer.txPacket()
+
+    def _note_tx(self) -> None:
+        """An instruction packet of the cycle goes out now: the silence before it counts for
+        the Bus Watchdog."""
+        now = time.monotonic()
+        self._max_gap_s = max(self._max_gap_s, now - self._last_tx_s)
+        self._last_tx_s = now
 
     # --- reading -----------------------------------------------------------------------------
 
@@ -720,6 +1022,7 @@ class Xm430Bus:
         replies = _Replies()
         port.is_using = False  # an interrupted transaction must not leave the port 'busy'
         extra = (fast,) if self._sdk_fast else ()
+        self._note_tx()
         result = ph.syncReadTx(port, start, length, ids, len(ids), *extra)
         if result != COMM_SUCCESS:
             port.is_using = False
@@ -741,10 +1044,11 @@ class Xm430Bus:
         for _ in range(len(ids) + 4):  # a few stray packets (late answers) are skipped
             if len(replies.data) + len(replies.missing) == len(ids):
                 break
-            self._wait_readable()
             packet, result = self._ph.rxPacket(self._port, False)
             if result != COMM_SUCCESS:
                 reason = self._ph.getTxRxResult(result)
+                if result == COMM_RX_CORRUPT:
+                    self._corrupt += 1
                 if not self._port.isPacketTimeout() and packet:
                     continue  # a corrupt packet: the next servo's may still come
                 break
@@ -753,10 +1057,11 @@ class Xm430Bus:
                 continue
             error = packet[PKT_ERROR]
             n = (packet[PKT_LENGTH_L] | packet[PKT_LENGTH_H] << 8) - 4
+            if n != length and not error & ~STATUS_ALERT:  # a late answer to an earlier read
+                reason = f"status packet with {n} data bytes, expected {length}"
+                continue
             if error & ~STATUS_ALERT:
                 replies.missing[sid] = f"status error {describe_status_error(error)}"
-            elif n != length:
-                replies.missing[sid] = f"status packet with {n} data bytes, expected {length}"
             else:
                 replies.data[sid] = bytes(packet[PKT_ERROR + 1:PKT_ERROR + 1 + length])
                 replies.errors[sid] = error
@@ -767,11 +1072,12 @@ class Xm430Bus:
     def _receive_fast(self, ids: list[int], length: int, replies: _Replies) -> None:
         """The one status packet of a fast sync read: per servo Error, ID, Data, CRC (the last
         CRC is the packet's, checked by the SDK); anything else fails every servo."""
-        self._wait_readable()
         packet, result = self._ph.rxPacket(self._port, True)
         size = length + 4
         if result != COMM_SUCCESS:
             reason = self._ph.getTxRxResult(result)
+            if result == COMM_RX_CORRUPT:
+                self._corrupt += 1
         elif packet[PKT_ID] != BROADCAST_ID or \
                 (packet[PKT_LENGTH_L] | packet[PKT_LENGTH_H] << 8) != 1 + size * len(ids):
             reason = "fast sync read status packet of the wrong id or length"
@@ -790,67 +1096,88 @@ class Xm430Bus:
             reason = f"fast sync read answered by ids {sorted(seen)}, expected {ids}"
         replies.missing = dict.fromkeys(ids, reason)
 
-    def _wait_readable(self) -> None:
-        """Sleep in select() until a byte arrives or the packet timeout ends: the SDK's rxPacket
-        polls the port in a loop that holds the GIL, which starves every other thread of the
-        process (ROS executor, twin) while a servo is slow or silent."""
-        port = self._port
-        remaining_ms = port.packet_timeout - port.getTimeSinceStart()
-        if remaining_ms > 0.0 and not port.getBytesAvailable():
-            select.select([port.ser.fileno()], [], [], remaining_ms / 1000.0)
-
     # --- errors and recovery -----------------------------------------------------------------
 
     def _poll_status(self, now: float) -> None:
-        """Hardware Error Status (70) and Bus Watchdog (98) of every servo: two 1-byte sync
-        reads (a block across the undefined addresses between them could earn Access Error)."""
+        """Torque Enable (64), Hardware Error Status (70) and Bus Watchdog (98) of every servo:
+        three 1-byte sync reads (a block across the undefined addresses between them could earn
+        Access Error)."""
         self._next_poll_s = now + 1.0 / self.config.error_poll_hz
         self._error_polls += 1
+        gap_s, self._max_gap_s = self._max_gap_s, 0.0
+        torques = self._sync_read(self._joints, TORQUE_ENABLE.address, 1, fast=False)
         errors = self._sync_read(self._joints, HARDWARE_ERROR_STATUS.address, 1, fast=False)
         watchdogs = self._sync_read(self._joints, BUS_WATCHDOG.address, 1, fast=False)
+        configured = self.config.bus_watchdog_ms // BUS_WATCHDOG_UNIT_MS
         for j in self._joints:
+            te_data = torques.data.get(j.id)
             hes_data, wd_data = errors.data.get(j.id), watchdogs.data.get(j.id)
-            if hes_data is None or wd_data is None:
+            if te_data is None or hes_data is None or wd_data is None:
                 self._poll_failures += 1
-                reason = errors.missing.get(j.id) or watchdogs.missing.get(j.id)
+                reason = (torques.missing.get(j.id) or errors.missing.get(j.id)
+                          or watchdogs.missing.get(j.id))
                 self._warn(f"poll{j.id}", f"{j.label}: no answer to the error poll ({reason})")
                 continue
-            hes = hes_data[0]
-            tripped = to_signed(wd_data[0], 8) == BUS_WATCHDOG_TRIPPED
-            if hes != j.hardware_error:
-                if hes:
-                    j.torque_enabled = False  # a shutdown clears Torque Enable
-                    self._log.warning("%s: %s = %s: latched until REBOOT, torque off", j.label,
-                                      HARDWARE_ERROR_STATUS, describe_hardware_error(hes))
-                else:
-                    self._log.info("%s: %s cleared", j.label, HARDWARE_ERROR_STATUS)
-            if tripped and not j.watchdog_tripped:
-                self._log.warning("%s: %s tripped (no instruction packet for %d ms): the servo "
-                                  "stopped and ignores Goal Current", j.label, BUS_WATCHDOG,
-                                  self.config.bus_watchdog_ms)
-            j.hardware_error, j.watchdog_tripped = hes, tripped
-            if (hes or tripped) and self.config.reboot_on_error:
+            self._hardware_error(j, hes_data[0])
+            watchdog = to_signed(wd_data[0], 8)
+            if watchdog == BUS_WATCHDOG_TRIPPED:
+                self._rearm(j, gap_s)
+            elif not j.restarted and (configured and watchdog == 0 or (
+                    j.torque_enabled and te_data[0] == 0 and not j.latched)):
+                self._restarted(j, f"{BUS_WATCHDOG} reads 0, {configured} was written"
+                                   if configured and watchdog == 0
+                                   else f"{TORQUE_ENABLE} reads 0 without a shutdown error")
+            if j.latched and self.config.reboot_on_error:
                 self._recover(j)
 
+    def _hardware_error(self, j: _Joint, hes: int) -> None:
+        """A new Hardware Error Status of ``j``: a shutdown (torque off, latched) or a warning."""
+        if hes == j.hardware_error:
+            return
+        j.hardware_error = hes
+        what = f"{j.label}: {HARDWARE_ERROR_STATUS} = {describe_hardware_error(hes)}"
+        if j.latched:
+            j.torque_enabled = False  # the servo cleared Torque Enable
+            self._event(f"{what}: in its {SHUTDOWN} set, latched until REBOOT, torque off"
+                        + ("" if self.config.reboot_on_error else " (reboot_on_error is false)"))
+        elif hes:
+            self._event(f"{what}: not in its {SHUTDOWN} set 0x{j.shutdown_mask:02X}: reported, "
+                        f"torque stays on")
+        else:
+            self._event(f"{j.label}: {HARDWARE_ERROR_STATUS} cleared")
+
+    def _rearm(self, j: _Joint, gap_s: float) -> None:
+        """A tripped Bus Watchdog: 0 (clears the trip), then its value, read back; no REBOOT."""
+        j.watchdog_tripped = True
+        watchdog = self.config.bus_watchdog_ms // BUS_WATCHDOG_UNIT_MS
+        what = (f"{j.label}: {BUS_WATCHDOG} tripped (the longest silence of the host since the "
+                f"last poll: {gap_s:.2f} s; the watchdog: {self.config.bus_watchdog_ms} ms)")
+        try:
+            self._write(j, BUS_WATCHDOG, 0)
+            self._write(j, BUS_WATCHDOG, watchdog)
+            self._verify(j, BUS_WATCHDOG, watchdog)
+        except Xm430BusError as err:
+            self._event(f"{what}: re-arming it failed: {err}")
+            return
+        j.watchdog_tripped = False
+        self._watchdog_rearms += 1
+        self._event(f"{what}: re-armed, the servo follows Goal Current again")
+
     def _recover(self, j: _Joint) -> None:
-        """Every Goal Current to 0, REBOOT for a hardware error, start-up configuration again."""
-        what = (describe_hardware_error(j.hardware_error) if j.hardware_error
-                else f"{BUS_WATCHDOG} tripped")
-        self._log.warning("%s: recovering from %s", j.label, what)
+        """Every Goal Current to 0, REBOOT, start-up configuration again (a latched error)."""
+        self._log.warning("%s: recovering from %s", j.label,
+                          describe_hardware_error(j.hardware_error))
         self._write_zero_goals(self._joints)
-        if j.hardware_error:
-            self._reboot(j)
-        self._configure(j)
-        self._seed([j])
-        self._enable(j)
+        self._reboot(j)
+        self._restore(j)
         hes = self._read(j, HARDWARE_ERROR_STATUS)
-        if hes:
+        j.hardware_error = hes
+        if j.latched:
             raise Xm430BusError(f"{j.label}: {HARDWARE_ERROR_STATUS} = "
                                 f"{describe_hardware_error(hes)} again after REBOOT",
                                 servo_id=j.id, register=HARDWARE_ERROR_STATUS)
-        j.hardware_error = 0
         self._recoveries += 1
-        self._log.warning("%s: recovered, torque on", j.label)
+        self._event(f"{j.label}: rebooted and recovered, torque on")
 
     def _reboot(self, j: _Joint) -> None:
         """REBOOT (0x08), then PING until the servo answers; the other servos get Goal Current 0
@@ -872,6 +1199,7 @@ class Xm430Bus:
                                     f"after REBOOT", servo_id=j.id)
         self._reboots += 1
         j.torque_enabled = False
+        j.tick = None  # its Realtime Tick starts again from 0
 
     def _fail(self, err: Xm430BusError) -> NoReturn:
         """Stop every servo and raise ``err``; the bus refuses further cycles."""
@@ -883,6 +1211,7 @@ class Xm430Bus:
 
     def _stop_servos(self) -> None:
         """Goal Current 0, then Torque Enable 0, on every servo; best effort, logged."""
+        self._torque_wanted = False
         self._port.is_using = False
         try:
             self._write_zero_goals(self._joints)
@@ -896,6 +1225,11 @@ class Xm430Bus:
                         j.torque_enabled = False
                 except Exception as err:
                     self._log.warning("shutdown: %s", err)
+
+    def _event(self, text: str) -> None:
+        """An action taken or a change seen: kept for state().events and logged."""
+        self._events.append(BusEvent(time.monotonic(), text))
+        self._log.warning("%s", text)
 
     # --- register access ---------------------------------------------------------------------
 
@@ -988,6 +1322,7 @@ class Xm430RunnerState:
     last_error: BaseException | None
     bus: Xm430BusState | None
     cycling: bool = False  # torque on, the cycle running (between activate() and deactivate())
+    realtime_refused: str | None = None  # why the thread runs without SCHED_FIFO, if asked for
 
 
 # phases of the bus thread
@@ -1002,7 +1337,9 @@ class Xm430BusRunner:
     ``control(reading)`` returns inside each cycle (read, control, write in one period) — calls
     ``on_cycle(reading)`` after each cycle, and on any exit of the loop — stop(),
     an Xm430BusError, KeyboardInterrupt or SystemExit raised in the thread, or interpreter exit
-    — closes the bus (Goal Current 0, Torque Enable 0, port closed).
+    — closes the bus (Goal Current 0, Torque Enable 0, port closed). After the bus's start-up
+    the thread asks for SCHED_FIFO at the bus's ``realtime_priority`` (refused: one warning, and
+    :attr:`Xm430RunnerState.realtime_refused` says why).
 
     :meth:`start` does it all at once. A managed node takes the steps one by one: :meth:`open`
     (the bus started up with the torque off; the thread waits), :meth:`activate` (torque on,
@@ -1040,6 +1377,7 @@ class Xm430BusRunner:
         self._max_cycle_s = 0.0
         self._command_timeouts = 0
         self._error: BaseException | None = None
+        self._realtime_refused: str | None = None
 
     # --- life cycle (caller's thread) ---------------------------------------------------------
 
@@ -1173,7 +1511,8 @@ class Xm430BusRunner:
             return Xm430RunnerState(
                 running=running, cycles=self._cycles, late_ticks=self._late_ticks,
                 max_cycle_s=self._max_cycle_s, command_timeouts=self._command_timeouts,
-                last_error=self._error, bus=self._bus_state, cycling=cycling)
+                last_error=self._error, bus=self._bus_state, cycling=cycling,
+                realtime_refused=self._realtime_refused)
 
     # --- the bus thread -----------------------------------------------------------------------
 
@@ -1203,6 +1542,11 @@ class Xm430BusRunner:
             self._error = err
             self._set_phase(_CLOSED)
             return
+        # after the start-up, whose PINGs wait in the SDK's busy loop
+        refused = make_thread_realtime(bus.config.realtime_priority)
+        if refused:
+            self._realtime_refused = refused
+            self._log.warning("XM430 bus thread: %s", refused)
         with self._lock:
             self._bus_state = bus.state()
         self._set_phase(_IDLE)

@@ -8,9 +8,21 @@ messages are handled as CDR bytes (:mod:`.cdr`), never as Python messages.
 
 With no reference yet, or one older than ``reference_timeout_s``, the arm holds the position it
 had when the reference went missing (zero rates). In a cycle where a joint gave no valid reply
-(the driver retried once) the last torque is sent again and the adaptive laws do not step. A
-bus failure turns the torque off (the driver's safe shutdown) and is reported in
-``diagnostics``; the node keeps running.
+(the driver retried once) the last torque is sent again and the adaptive laws do not step; while
+a joint is limp (its torque off: a latched shutdown error, a restarted servo not recovered) the
+loop keeps controlling the others but its estimates stay as they were (they would integrate the
+error of a joint no torque reaches).
+
+Faults of the bus (:mod:`~aerial_manip_ros.drivers.xm430_bus`) show in the ``bus`` status of
+``diagnostics``, never as OK: ERROR for a joint not under control (a latched shutdown error, a
+tripped watchdog, a restarted servo, the torque off), WARN for a stale joint, a saturated current
+limit, an error bit outside the Shutdown set, and for ``EVENT_HOLD_S`` after each action the
+driver took (a re-armed watchdog, a recovered servo); each names the joint and the servo. A bus
+that stopped (``max_consecutive_failures``, a safety limit, the port gone: the torque off on every
+servo) takes the node out of ``active`` through its own lifecycle transitions — deactivate, then
+cleanup, from the executor's thread (a timer at ``BUS_WATCH_HZ``) — so ``ros2 lifecycle get``
+says ``unconfigured`` and the ``bus`` status says why (ERROR) until ``configure`` and
+``activate`` start it again.
 
 A managed (lifecycle) node, as ros2_control's dynamixel_hardware_interface: the constructor
 declares the parameters, ``joint_states`` and ``reference/arm``; **configure** waits up to
@@ -35,6 +47,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from rclpy.lifecycle import TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -65,6 +78,12 @@ from .common import (
 )
 from .msgs import JointReference
 from .ros_params import ParamBinding
+
+EVENT_HOLD_S = 5.0
+"""An action of the bus driver (a re-armed watchdog, a recovered servo) shows as WARN this long."""
+SUCCESS = TransitionCallbackReturn.SUCCESS
+BUS_WATCH_HZ = 10.0
+"""How often the executor's thread looks whether the bus stopped (to leave ``active``)."""
 
 
 @dataclass(frozen=True)
@@ -111,11 +130,14 @@ class ArmControllerNode(HardwareNode):
         self._holding_since: float | None = None
         self._tau = np.zeros(len(self.names))
         self._stale_cycles = 0
+        self._limp_cycles = 0  # cycles with a joint's torque off: estimates held
+        self._bus_stopped: str | None = None  # why the bus stopped, until the next configure
         self._rate = RateMeter()
         self._pub = self.create_publisher(JointState, "joint_states", SENSOR_PUB_QOS)
         self.create_subscription(JointTrajectory, "reference/arm", self._on_reference,
                                  COMMAND_QOS, raw=True)
         Diagnostics(self, self._diagnostics)
+        self.create_timer(1.0 / BUS_WATCH_HZ, self._watch_bus)
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -123,6 +145,7 @@ class ArmControllerNode(HardwareNode):
         """Wait for the port, open the bus and check every servo, the torque left off (retried
         ``startup_attempts`` times, 1 s apart); the adaptive estimates start afresh."""
         cfg: ArmControllerNodeConfig = self.params.config
+        self._bus_stopped = None
         self._wait_for_port(cfg.bus.port, cfg.port_wait_s)
         for attempt in range(1, cfg.startup_attempts + 1):
             self.activity = (f"opening the bus on {cfg.bus.port!r} and checking the servos "
@@ -173,6 +196,22 @@ class ArmControllerNode(HardwareNode):
         runner, self.runner = self.runner, None
         if runner is not None:
             runner.stop()
+
+    def _watch_bus(self) -> None:
+        """(executor thread, timer) A bus that stopped on a fault takes the node out of
+        ``active``: deactivate, then cleanup, so that the lifecycle state tells the truth."""
+        runner = self.runner
+        if runner is None or runner.last_error is None or runner.running:
+            return
+        if self.lifecycle_state not in ("active", "inactive"):
+            return  # a transition is under way: it will see the closed bus itself
+        reason = str(runner.last_error) or repr(runner.last_error)
+        self.get_logger().error(f"arm bus stopped ({reason}): leaving {self.lifecycle_state} "
+                                f"(configure and activate to start it again)")
+        self._bus_stopped = reason
+        if self.lifecycle_state == "active" and self.trigger_deactivate() != SUCCESS:
+            return  # (cannot fail on a closed bus) tried again at the next tick
+        self.trigger_cleanup()
 
     def _require_runner(self) -> Xm430BusRunner:
         if self.runner is None:
@@ -228,8 +267,13 @@ class ArmControllerNode(HardwareNode):
                         self.get_logger().warning("arm reference stale: holding position")
                 zero = np.zeros_like(self._hold)
                 eta_d, eta_dot_d, eta_ddot_d = self._hold, zero, zero
-            tau = self.controller.step(1.0 / self.params.config.rate_hz, reading.eta_rad,
-                                       reading.eta_dot_rad_s, eta_d, eta_dot_d, eta_ddot_d)
+            ctl = self.controller
+            held = (ctl.I_eta_hat, ctl.N_hat) if not all(reading.torque_enabled) else None
+            tau = ctl.step(1.0 / self.params.config.rate_hz, reading.eta_rad,
+                           reading.eta_dot_rad_s, eta_d, eta_dot_d, eta_ddot_d)
+            if held is not None:  # a limp joint: control the others, adapt nothing
+                ctl.I_eta_hat, ctl.N_hat = held
+                self._limp_cycles += 1
             self._tau = tau
         return tau
 
@@ -243,31 +287,55 @@ class ArmControllerNode(HardwareNode):
     # -- diagnostics ---------------------------------------------------------------------------
 
     def _diagnostics(self):
-        """``bus`` (hardware_id: the port): WARN unless active with the torque on everywhere,
-        ERROR once the bus stopped; ``reference`` while active."""
+        """``bus`` (hardware_id: the port): OK only while active, cycling, with every joint
+        healthy (see the module docstring); ERROR once the bus stopped or a joint is not under
+        control, WARN otherwise; ``reference`` while active."""
         port = self.params.config.bus.port
         lifecycle = self.lifecycle_state
         runner = self.runner
         if runner is None:
+            if self._bus_stopped is not None:
+                return [status("bus", ERROR, f"{lifecycle}: the bus stopped ({self._bus_stopped})"
+                                             f": torque off; configure and activate to start it "
+                                             f"again", hardware_id=port, lifecycle=lifecycle)]
             return [status("bus", WARN, f"{lifecycle}: bus closed, torque off",
                            hardware_id=port, lifecycle=lifecycle)]
         state = runner.state()
         values = {"lifecycle": lifecycle, "rate_hz": self._rate.rate_hz(),
                   "cycles": state.cycles, "stale_cycles": self._stale_cycles,
-                  "late_ticks": state.late_ticks, "max_cycle_ms": 1e3 * state.max_cycle_s}
+                  "limp_cycles": self._limp_cycles, "late_ticks": state.late_ticks,
+                  "max_cycle_ms": 1e3 * state.max_cycle_s}
+        if state.realtime_refused:
+            values["realtime"] = state.realtime_refused
         bus = state.bus
         torque = bus.torque_enabled if bus is not None else ()
         if bus is not None:
-            values.update(failures=str(list(bus.failures)), torque_enabled=str(list(torque)))
+            values.update(failures=str(list(bus.failures)), torque_enabled=str(list(torque)),
+                          read_retries=bus.read_retries, corrupt_replies=bus.corrupt_replies,
+                          hardware_error=str([f"0x{e:02X}" for e in bus.hardware_error]),
+                          restarts=bus.restarts, recoveries=bus.recoveries,
+                          watchdog_rearms=bus.watchdog_rearms,
+                          tick_false_alarms=bus.tick_false_alarms,
+                          clamped_commands=bus.clamped_commands,
+                          nonfinite_commands=bus.nonfinite_commands)
         if state.last_error is not None or not state.running:
             return [status("bus", ERROR, f"bus stopped: {state.last_error}", hardware_id=port,
                            **values)]
         if not state.cycling:
             return [status("bus", WARN, f"{lifecycle}: torque off", hardware_id=port,
                            **values)]
+        problems = bus.problems if bus is not None else ()
+        severe = any(p.severe for p in problems)
+        texts = [p.text for p in problems]
         off = [name for name, on in zip(self.names, torque, strict=False) if not on]
-        bus_status = (status("bus", WARN, f"cycling, torque off on {', '.join(off)}",
-                             hardware_id=port, **values) if off or not torque
+        if (off or not torque) and not severe:  # never OK, even if the driver gave no reason
+            severe = True
+            texts.append(f"torque off on {', '.join(off) or 'every joint'}")
+        now = time.monotonic()
+        texts += [f"recently: {e.text}" for e in (bus.events if bus is not None else ())
+                  if now - e.stamp_s <= EVENT_HOLD_S]
+        bus_status = (status("bus", ERROR if severe else WARN, "cycling; " + "; ".join(texts),
+                             hardware_id=port, **values) if texts
                       else status("bus", OK, "cycling", hardware_id=port, **values))
         with self._lock:
             holding = self._hold is not None

@@ -15,9 +15,16 @@ page; framing in :mod:`.dxl_protocol`, the control table and its write rules in
   packet. Status Return Level(68): 0 answers PING only, 1 also READ, 2 everything.
 - Status errors: Alert (bit 7) in every status packet while Hardware Error Status(70) is not 0; CRC
   Error for an instruction whose CRC does not match; the write rules of the control table.
-- Hardware errors latch until REBOOT; one in Shutdown(63) turns the torque off, and Torque Enable
-  cannot be set again before a REBOOT ("REBOOT is the only method to reset Torque Enable(64) to
-  '1' after the shutdown").
+- Hardware errors latch until REBOOT (or a power cycle); one in Shutdown(63) (default 0x34:
+  overheating, electrical shock, overload) turns the torque off, and Torque Enable cannot be set
+  again before a REBOOT ("REBOOT is the only method to reset Torque Enable(64) to '1' after the
+  shutdown"); one outside it (input voltage, motor encoder) only sets the Alert bit: the torque
+  stays on and the servo keeps following Goal Current.
+- Power: a servo without power (:meth:`DxlBusEmulator.lose_power`) hears and answers nothing and
+  its motor is limp; when power returns it has restarted — RAM at its power-on values (Torque
+  Enable 0, Bus Watchdog 0, Goal Current at Current Limit, Hardware Error Status 0, …), the
+  EEPROM kept, Realtime Tick(120) counting again from 0 (as after a REBOOT), Present Position
+  folded into one turn.
 - Switching Operating Mode(11) resets Goal PWM/Goal Current to PWM Limit/Current Limit and the
   profile to 0.
 - Bus Watchdog(98), unit 20 ms, watched while the torque is on: no instruction for the servo
@@ -43,10 +50,17 @@ Threads: the emulator's thread owns the pty and the servos' logic; the physics l
 twin's thread and touches the plant there only, applying the torques of the applied currents
 (taken under one lock, and computed again only when a setting of a servo changes: the TRUE curve
 does not depend on the joint's state). The emulator's thread reads the joints from the twin's
-snapshot when a read asks for the present values. Test hooks (thread-safe):
+snapshot when a read asks for the present values. Faults (thread-safe):
 :meth:`DxlBusEmulator.drop_replies`, :meth:`~DxlBusEmulator.corrupt_replies`,
-:meth:`~DxlBusEmulator.raise_hardware_error`, :meth:`~DxlBusEmulator.set_present`;
-:meth:`~DxlBusEmulator.status` is a snapshot for tests.
+:meth:`~DxlBusEmulator.corrupt_fraction`, :meth:`~DxlBusEmulator.raise_hardware_error`,
+:meth:`~DxlBusEmulator.set_present` (off the bus, powered), :meth:`~DxlBusEmulator.lose_power`,
+:meth:`~DxlBusEmulator.plug`, :meth:`~DxlBusEmulator.clear_faults`; by name, as the twin's
+parameter gives them, :meth:`~DxlBusEmulator.inject` (``no_reply:<id>``,
+``crc:<id|all>:<fraction>``, ``overload:<id>``, ``input_voltage:<id>``,
+``power_loss:<id>:<seconds>``, ``unplug:<id>``, ``replug:<id>``, ``clear``; see
+:data:`INJECTIONS`). :meth:`~DxlBusEmulator.status` is a snapshot for tests, with every Goal
+Current each servo received summed up (:class:`DxlGoalCurrents`: count, extremes, how many beyond
+the Current Limit); :meth:`~DxlBusEmulator.any_torque_enabled` is cheap.
 
 Deviations, chosen for this project:
 
@@ -71,6 +85,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import random
 import select
 import termios
 import threading
@@ -93,9 +108,11 @@ from .xm430_table import (
     BUS_WATCHDOG_LSB_S,
     CURRENT_LSB_A,
     GOAL_ITEMS,
+    HARDWARE_ERROR_BITS,
     MODE_CURRENT,
     MODE_POSITION,
     OPERATING_MODES,
+    REALTIME_TICK_MODULUS,
     RETURN_DELAY_LSB_S,
     TICKS_PER_REV,
     VELOCITY_LSB_RPM,
@@ -104,9 +121,29 @@ from .xm430_table import (
 
 _log = logging.getLogger(__name__)
 
+INJECTIONS = {
+    "no_reply": "no_reply:<id> — the servo answers nothing (it still executes) until clear",
+    "crc": "crc:<id|all>:<fraction> — that fraction (0..1) of the replies with a bad CRC, at "
+           "random, until clear",
+    "overload": "overload:<id> — Hardware Error Status bit 5 (overload; in the default "
+                "Shutdown 0x34): torque off, latched until REBOOT",
+    "input_voltage": "input_voltage:<id> — Hardware Error Status bit 0 (not in the default "
+                     "Shutdown): reported by the Alert bit, torque stays on, latched until "
+                     "REBOOT",
+    "power_loss": "power_loss:<id>:<seconds> — no power for that long (silent, limp), then "
+                  "back restarted: torque off, RAM at the defaults, Realtime Tick from 0",
+    "unplug": "unplug:<id> — no power (silent, limp) until replug",
+    "replug": "replug:<id> — power back after unplug: restarted as after power_loss",
+    "clear": "clear — every fault above undone (unplugged servos powered again); hardware "
+             "errors stay latched until REBOOT",
+}
+"""The faults :meth:`DxlBusEmulator.inject` knows, by name, with their usage."""
+
 VELOCITY_LSB_RAD_S = VELOCITY_LSB_RPM * 2.0 * math.pi / 60.0
 _TICKS_PER_RAD = TICKS_PER_REV / (2.0 * math.pi)
 _IDLE_POLL_S = 0.05  # how soon the emulator's thread sees stop() when the bus is quiet
+_GOAL_CURRENT_ADDRESS = 102
+_OVERLOAD, _INPUT_VOLTAGE = 0x20, 0x01
 _BAUD_CODES = {getattr(termios, f"B{bps}"): bps for bps in (
     9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000, 1152000,
     1500000, 2000000, 2500000, 3000000, 3500000, 4000000) if hasattr(termios, f"B{bps}")}
@@ -162,6 +199,7 @@ class DxlBusEmulatorConfig:
                                                      "constant of η̇")
     write_log_length: int = param(10000, min=1,
                                   description="writes kept in status().writes (newest)")
+    fault_seed: int = param(12, description="seed of the random faults (inject crc:…)")
 
     def __post_init__(self) -> None:
         require(self.operating_mode in OPERATING_MODES, "operating_mode", self.operating_mode,
@@ -183,6 +221,36 @@ class JointMap(NamedTuple):
     direction: int
 
 
+class DxlGoalCurrents(NamedTuple):
+    """Every Goal Current(102) a servo received (WRITE or SYNC WRITE, applied or refused), in
+    2.69 mA units: how many, the extremes, and how many lay beyond ±Current Limit(38) at the
+    time (a register holds integers: a host's NaN would arrive as some integer — 0 if the host
+    replaced it, as the driver does)."""
+
+    received: int
+    lowest: int | None
+    highest: int | None
+    beyond_limit: int
+
+
+class _GoalLog:
+    """The running summary behind :class:`DxlGoalCurrents`."""
+
+    def __init__(self) -> None:
+        self.received = self.beyond_limit = 0
+        self.lowest: int | None = None
+        self.highest: int | None = None
+
+    def add(self, value: int, limit: int) -> None:
+        self.received += 1
+        self.lowest = value if self.lowest is None else min(self.lowest, value)
+        self.highest = value if self.highest is None else max(self.highest, value)
+        self.beyond_limit += abs(value) > limit
+
+    def summary(self) -> DxlGoalCurrents:
+        return DxlGoalCurrents(self.received, self.lowest, self.highest, self.beyond_limit)
+
+
 class DxlWrite(NamedTuple):
     """One item written by the host: servo (its id in the joint mapping), address, value."""
 
@@ -198,6 +266,8 @@ class DxlServoStatus:
     dxl_id: int
     """ID(7) now (the mapping's id unless the host changed it)."""
     present: bool
+    powered: bool
+    """False between a power loss (inject ``power_loss``, ``unplug``) and its return."""
     torque_enabled: bool
     operating_mode: int
     goal_current: int
@@ -208,6 +278,9 @@ class DxlServoStatus:
     bus_watchdog: int
     baud_rate: int
     return_delay_time: int
+    goal_currents: DxlGoalCurrents
+    crc_fraction: float
+    """Of its replies sent with a bad CRC at random (inject ``crc``)."""
 
 
 @dataclass(frozen=True)
@@ -258,8 +331,12 @@ class _Servo:
         self.present = True
         self.drop = 0.0  # replies still to lose (inf: all)
         self.corrupt = 0
+        self.crc_fraction = 0.0  # of the replies sent with a bad CRC, at random
         self.heard_s = now  # last instruction for this servo (Bus Watchdog)
         self.boot_until_s = now
+        self.booted_s = now  # Realtime Tick(120) counts from here
+        self.power_back_s: float | None = None  # without power until then (inf: unplugged)
+        self.goals = _GoalLog()
         self.turns_ticks = 0
         self.fold_pending = True  # fold Present Position into one turn at the next reading
 
@@ -279,9 +356,28 @@ class _Servo:
             return 0.0
         return t["goal_current"] * CURRENT_LSB_A
 
+    def powered(self, now: float) -> bool:
+        return self.power_back_s is None or now >= self.power_back_s
+
     def listens(self, baud_bps: int, now: float) -> bool:
-        return (self.present and now >= self.boot_until_s
+        return (self.present and self.powered(now) and now >= self.boot_until_s
                 and BAUD_RATES_BPS[self.table["baud_rate"]] == baud_bps)
+
+    def lose_power(self, now: float, back_s: float) -> None:
+        """No power from ``now`` to ``back_s``: the motor limp at once, the RAM gone (at its
+        defaults when power returns, the EEPROM kept), Realtime Tick from 0 at the return, the
+        position folded into one turn at the first reading after it."""
+        self.table.reset_ram()
+        self.power_back_s = back_s
+        self.booted_s = self.heard_s = back_s
+        self.fold_pending = True
+
+    def corrupts(self, rng: random.Random) -> bool:
+        """Whether the reply about to go out gets a bad CRC (counted faults first)."""
+        if self.corrupt > 0:
+            self.corrupt -= 1
+            return True
+        return self.crc_fraction > 0.0 and rng.random() < self.crc_fraction
 
     def return_delay_s(self) -> float:
         return self.table["return_delay_time"] * RETURN_DELAY_LSB_S
@@ -289,7 +385,7 @@ class _Servo:
     def reboot(self, now: float, boot_s: float) -> None:
         self.table.reset_ram()
         self.heard_s = now
-        self.boot_until_s = now + boot_s
+        self.boot_until_s = self.booted_s = now + boot_s
         self.fold_pending = True
 
 
@@ -310,8 +406,8 @@ class DxlBusEmulator:
         self._n_joints = n_joints if n_joints is not None else 1 + max(
             m.joint for m in self._maps.values())
         self._lock = threading.Lock()
+        self._rng = random.Random(config.fault_seed)
         now = time.perf_counter()
-        self._t0 = now
         self._servos = {key: _Servo(key, where, config, now) for key, where in self._maps.items()}
         self._eta = np.zeros(self._n_joints)  # the joint model's (without a twin)
         self._eta_dot = np.zeros(self._n_joints)
@@ -461,12 +557,127 @@ class DxlBusEmulator:
         with self._lock:
             self._servo(dxl_id).present = bool(present)
 
+    def corrupt_fraction(self, dxl_id: int | None, fraction: float) -> None:
+        """From now on send ``fraction`` (0..1) of the status packets of servo ``dxl_id`` (None:
+        every servo) with a wrong CRC, at random (seeded by ``fault_seed``), until
+        :meth:`clear_faults`."""
+        if not 0.0 <= fraction <= 1.0:
+            raise ValueError(f"fraction must be in [0, 1] (got {fraction})")
+        with self._lock:
+            for servo in self._selected(dxl_id):
+                servo.crc_fraction = float(fraction)
+
+    def lose_power(self, dxl_id: int, duration_s: float | None) -> None:
+        """Cut the power of servo ``dxl_id`` now, for ``duration_s`` (None: until
+        :meth:`plug`): its motor limp at once, it hears and answers nothing; back, it has its
+        torque off and its RAM at the defaults (Torque Enable 0, Bus Watchdog 0, Goal Current at
+        Current Limit, Hardware Error Status 0, …; the EEPROM kept), Realtime Tick counting from
+        0 and its position folded into one turn."""
+        if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise ValueError(f"duration_s must be finite and > 0, or None (got {duration_s})")
+        with self._lock:
+            now = time.perf_counter()
+            self._servo(dxl_id).lose_power(
+                now, math.inf if duration_s is None else now + duration_s)
+
+    def plug(self, dxl_id: int) -> bool:
+        """Power servo ``dxl_id`` again now if it has none (:meth:`lose_power`): it restarts.
+        False if it had power."""
+        with self._lock:
+            servo, now = self._servo(dxl_id), time.perf_counter()
+            if servo.powered(now):
+                return False
+            servo.power_back_s = servo.booted_s = servo.heard_s = now
+            return True
+
     def clear_faults(self) -> None:
-        """Undo :meth:`drop_replies`, :meth:`corrupt_replies` and :meth:`set_present` (hardware
-        errors stay latched until REBOOT)."""
+        """Undo :meth:`drop_replies`, :meth:`corrupt_replies`, :meth:`corrupt_fraction` and
+        :meth:`set_present`; a servo without power gets it back now (and restarts). Hardware
+        errors stay latched until REBOOT."""
         with self._lock:
             for servo in self._servos.values():
                 servo.drop, servo.corrupt, servo.present = 0.0, 0, True
+                servo.crc_fraction = 0.0
+        for key in self._servos:
+            self.plug(key)
+
+    def _selected(self, dxl_id: int | None) -> list[_Servo]:
+        return list(self._servos.values()) if dxl_id is None else [self._servo(dxl_id)]
+
+    # -- faults by name (the twin's parameter) --------------------------------------------------
+
+    def inject(self, name: str, arg: str | None = None) -> str:
+        """Inject the fault ``name`` (see :data:`INJECTIONS`), with its arguments after colons in
+        ``name`` or in ``arg`` (``inject("crc:all:0.05")`` is ``inject("crc", "all:0.05")``);
+        returns what was done, in one line. ValueError naming the fault for an unknown name or
+        a bad argument."""
+        spec = name if arg is None else f"{name}:{arg}"
+        fault, _, rest = spec.strip().partition(":")
+        args = rest.split(":") if rest else []
+        usage = INJECTIONS.get(fault)
+        if usage is None:
+            raise ValueError(f"inject {spec!r}: unknown fault {fault!r} (known: "
+                             f"{', '.join(sorted(INJECTIONS))})")
+        n_args = usage.count("<")
+        if len(args) != n_args:
+            raise ValueError(f"inject {spec!r}: {fault} takes {n_args} argument(s): {usage}")
+
+        def servo_id(text: str) -> int:
+            try:
+                key = int(text)
+            except ValueError:
+                key = None
+            if key not in self._servos:
+                raise ValueError(f"inject {spec!r}: no servo {text!r} (servos "
+                                 f"{', '.join(map(str, sorted(self._servos)))})") from None
+            return key
+
+        def number(text: str, what: str, lo: float, hi: float, lo_open: bool = False) -> float:
+            try:
+                value = float(text)
+            except ValueError:
+                value = math.nan
+            if not (math.isfinite(value) and (value > lo if lo_open else value >= lo)
+                    and value <= hi):
+                raise ValueError(f"inject {spec!r}: {what} must be in {'(' if lo_open else '['}"
+                                 f"{lo:g}, {hi:g}] (got {text!r})")
+            return value
+
+        if fault == "clear":
+            self.clear_faults()
+            return "every fault cleared (hardware errors stay latched until REBOOT)"
+        if fault == "crc":
+            fraction = number(args[1], "the fraction", 0.0, 1.0)
+            key = None if args[0] == "all" else servo_id(args[0])
+            self.corrupt_fraction(key, fraction)
+            return (f"{'every servo' if key is None else f'servo {key}'}: {100 * fraction:g} % "
+                    f"of the replies with a bad CRC, at random, until clear")
+        key = servo_id(args[0])
+        if fault == "no_reply":
+            self.drop_replies(key, None)
+            return f"servo {key}: no reply to anything (it still executes), until clear"
+        if fault in ("overload", "input_voltage"):
+            bit = _OVERLOAD if fault == "overload" else _INPUT_VOLTAGE
+            self.raise_hardware_error(key, bit)
+            with self._lock:
+                shutdown = self._servo(key).table["shutdown"]
+            name_ = HARDWARE_ERROR_BITS[bit.bit_length() - 1]
+            return (f"servo {key}: Hardware Error Status 0x{bit:02X} ({name_}), "
+                    + (f"in Shutdown 0x{shutdown:02X}: torque off, latched until REBOOT"
+                       if bit & shutdown else
+                       f"not in Shutdown 0x{shutdown:02X}: torque stays on, latched until "
+                       f"REBOOT"))
+        if fault == "power_loss":
+            seconds = number(args[1], "the seconds", 0.0, 60.0, lo_open=True)
+            self.lose_power(key, seconds)
+            return (f"servo {key}: power lost for {seconds:g} s (silent, limp; back with the "
+                    f"torque off and its RAM at the defaults)")
+        if fault == "unplug":
+            self.lose_power(key, None)
+            return f"servo {key}: unplugged (no power, silent, limp) until replug"
+        if not self.plug(key):  # replug
+            raise ValueError(f"inject {spec!r}: servo {key} is not unplugged")
+        return f"servo {key}: plugged in again: restarted, torque off, RAM at the defaults"
 
     # -- status --------------------------------------------------------------------------------
 
@@ -475,17 +686,25 @@ class DxlBusEmulator:
         with self._lock:
             return self._motors().torque_enabled
 
+    def torque_enabled(self, dxl_id: int) -> bool:
+        """Servo ``dxl_id`` has its torque on (cheap, as :meth:`any_torque_enabled`)."""
+        with self._lock:
+            return self._servo(dxl_id).table["torque_enable"] == 1
+
     def status(self) -> DxlBusEmulatorStatus:
         """A snapshot of the bus."""
         with self._lock:
+            now = time.perf_counter()
             servos = {key: DxlServoStatus(
-                dxl_id=s.table["id"], present=s.present,
+                dxl_id=s.table["id"], present=s.present, powered=s.powered(now),
                 torque_enabled=s.table["torque_enable"] == 1,
                 operating_mode=s.table["operating_mode"], goal_current=s.table["goal_current"],
                 applied_current_A=s.applied_current_A,
                 hardware_error_status=s.table["hardware_error_status"],
                 bus_watchdog=s.table["bus_watchdog"], baud_rate=s.table["baud_rate"],
-                return_delay_time=s.table["return_delay_time"]) for key, s in self._servos.items()}
+                return_delay_time=s.table["return_delay_time"],
+                goal_currents=s.goals.summary(), crc_fraction=s.crc_fraction)
+                for key, s in self._servos.items()}
             return DxlBusEmulatorStatus(
                 servos=servos, writes=tuple(self._writes),
                 packets_received=self._counts["packets"], crc_errors=self._counts["crc_errors"],
@@ -685,8 +904,7 @@ class DxlBusEmulator:
             error |= dxl.ALERT
         data = dxl.encode_status(servo.table["id"] if reply_id is None else reply_id, error,
                                  params)
-        if servo.corrupt > 0:
-            servo.corrupt -= 1
+        if servo.corrupts(self._rng):
             self._counts["replies_corrupted"] += 1
             data = data[:-2] + bytes((data[-2] ^ 0xFF, data[-1]))
         self._counts["replies_sent"] += 1
@@ -721,12 +939,17 @@ class DxlBusEmulator:
         t["present_velocity"] = velocity
         t["present_current"] = round(servo.applied_current_A / CURRENT_LSB_A)
         t["moving"] = int(abs(velocity) > t["moving_threshold"])
-        t["realtime_tick"] = int(1e3 * (now - self._t0)) % 32768
+        t["realtime_tick"] = int(1e3 * (now - servo.booted_s)) % REALTIME_TICK_MODULUS
         t["present_input_voltage"] = round(10.0 * self.config.supply_voltage_V)
         t["present_temperature"] = round(self.config.temperature_C)
 
     def _write(self, servo: _Servo, address: int, data: bytes) -> int:
-        """Apply a write if the control table accepts it whole; the error number."""
+        """Apply a write if the control table accepts it whole; the error number. A Goal
+        Current in it is logged whether applied or not."""
+        goal = _GOAL_CURRENT_ADDRESS - address
+        if 0 <= goal and goal + 2 <= len(data):
+            servo.goals.add(int.from_bytes(data[goal:goal + 2], "little", signed=True),
+                            servo.table["current_limit"])
         error, items = servo.table.plan_write(address, data)
         if error:
             return error
@@ -782,8 +1005,7 @@ class DxlBusEmulator:
                     self._counts["replies_dropped"] += 1
                 else:
                     answered += 1
-                    if servo.corrupt > 0:
-                        servo.corrupt -= 1
+                    if servo.corrupts(self._rng):
                         self._counts["replies_corrupted"] += 1
                         corrupted = True
         if answered == 0:

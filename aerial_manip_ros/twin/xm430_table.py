@@ -36,6 +36,10 @@ BAUD_RATES_BPS = {0: 9_600, 1: 57_600, 2: 115_200, 3: 1_000_000, 4: 2_000_000, 5
                   6: 4_000_000, 7: 4_500_000}
 RETURN_DELAY_LSB_S = 2e-6
 BUS_WATCHDOG_LSB_S = 0.020
+REALTIME_TICK_MODULUS = 32768  # Realtime Tick(120): 0..32767 ms, then 0 again
+HARDWARE_ERROR_BITS = {0: "input voltage", 2: "overheating", 3: "motor encoder",
+                       4: "electrical shock", 5: "overload"}
+"""Hardware Error Status(70) bits by number (the e-manual's names)."""
 OPERATING_MODES = {0: "current", 1: "velocity", 3: "position", 4: "extended_position",
                    5: "current_based_position", 16: "pwm"}
 MODE_CURRENT = 0

@@ -107,7 +107,7 @@ class FakeServos:
         for sid in ids:
             t = bytearray(700)
             t[0:2] = (models or {}).get(sid, 1020).to_bytes(2, "little")
-            t[6], t[7], t[9], t[11] = 48, sid, 250, 3
+            t[6], t[7], t[9], t[11], t[63] = 48, sid, 250, 3, 0x34  # 63: Shutdown default
             t[38:40] = (1193).to_bytes(2, "little")
             t[132:136] = (2048).to_bytes(4, "little")
             self.tables[sid] = t
@@ -121,6 +121,8 @@ class FakeServos:
         self.drop: collections.Counter = collections.Counter()  # feedback answers to skip
         self.corrupt: collections.Counter = collections.Counter()  # feedback answers, bad CRC
         self.booting_until: dict[int, float] = {}
+        self.booted = dict.fromkeys(ids, time.monotonic())  # Realtime Tick (120) counts from it
+        self.tick_runs = True  # false: Realtime Tick stands still (as after a restart)
         self.hold: tuple[threading.Event, threading.Event] | None = None
         self._loops = 0
         self._stop = threading.Event()
@@ -160,9 +162,23 @@ class FakeServos:
         self.set(sid, 132, 4, position)
 
     def inject_hardware_error(self, sid: int, bits: int) -> None:
-        """A shutdown: the bits latch and the torque goes off, as on the servo."""
+        """The bits latch; those in Shutdown (63) turn the torque off, as on the servo."""
         self.tables[sid][70] = bits
-        self.tables[sid][64] = 0
+        if bits & self.tables[sid][63]:
+            self.tables[sid][64] = 0
+
+    def restart(self, sid: int) -> None:
+        """Power lost and back at once: RAM at zero (torque off, watchdog 0), Realtime Tick from 0,
+        the position count within one turn."""
+        t, position = self.tables[sid], self.get(sid, 132, 4)
+        t[64:] = bytes(len(t) - 64)
+        self.set(sid, 132, 4, position % 4096)
+        self.booted[sid] = time.monotonic()
+
+    def _tick(self, sid: int) -> None:
+        if self.tick_runs:
+            ms = int(1000 * (time.monotonic() - self.booted[sid])) % 32768
+            self.tables[sid][120:122] = ms.to_bytes(2, "little")
 
     @property
     def writes(self) -> list[tuple[int, int, int, str]]:
@@ -245,6 +261,7 @@ class FakeServos:
             t[64:] = bytes(len(t) - 64)  # RAM back to its defaults
             self.set(sid, 132, 4, position % 4096)  # the count restarts within one turn
             self.booting_until[sid] = time.monotonic() + 0.1
+            self.booted[sid] = self.booting_until[sid]
 
     def _apply(self, sid: int, address: int, data: bytes, kind: str) -> int:
         t = self.tables[sid]
@@ -277,11 +294,12 @@ class FakeServos:
         for sid in ids:
             if not self._answers(sid):
                 continue
-            if address == 126 and self.drop[sid] > 0:
+            if address == 120 and self.drop[sid] > 0:
                 self.drop[sid] -= 1
                 continue
+            self._tick(sid)
             data = bytes(self.tables[sid][address:address + n])
-            bad = address == 126 and self.corrupt[sid] > 0
+            bad = address == 120 and self.corrupt[sid] > 0
             if bad:
                 self.corrupt[sid] -= 1
             if inst == SYNC_READ:
@@ -406,7 +424,8 @@ def test_a_latched_hardware_error_refuses_start_up_unless_reboot_on_error(
         fake: FakeServos) -> None:
     fake.inject_hardware_error(2, 0x20)
     with pytest.raises(Xm430BusError, match=r"servo 2 .*Hardware Error Status \(70\) = 0x20 "
-                                            r"\(overload\), latched until REBOOT") as info:
+                                            r"\(overload\) at start-up, latched until "
+                                            r"REBOOT") as info:
         Xm430Bus(config(fake)).open()
     assert info.value.register is HARDWARE_ERROR_STATUS
     assert (REBOOT, 2) not in fake.instructions
@@ -600,13 +619,40 @@ def test_a_hardware_error_is_decoded_and_reported(fake: FakeServos,
         assert (REBOOT, 3) not in fake.instructions
 
 
-def test_the_periodic_poll_sees_a_tripped_watchdog(fake: FakeServos,
-                                                   caplog: pytest.LogCaptureFixture) -> None:
+def test_the_periodic_poll_re_arms_a_tripped_watchdog_without_reboot(
+        fake: FakeServos, caplog: pytest.LogCaptureFixture) -> None:
     with caplog.at_level(logging.WARNING), Xm430Bus(config(fake, error_poll_hz=50.0)) as bus:
-        fake.tables[1][98] = 0xFF
+        fake.tables[1][98] = 0xFF  # tripped: the servo stopped, its goal read-only
         time.sleep(0.03)
-        assert bus.cycle([0.0, 0.0, 0.0]).watchdog_tripped == (True, False, False)
+        bus.cycle([0.0, 0.0, 0.0])
+        assert fake.written(1, 98)[-2:] == [0, WATCHDOG] and fake.tables[1][98] == WATCHDOG
+        state = bus.state()
+        assert state.watchdog_rearms == 1 and state.watchdog_tripped == (False, False, False)
+        assert (REBOOT, 1) not in fake.instructions
+        assert any("servo 1 (joint1): Bus Watchdog (98) tripped" in e.text and "re-armed" in e.text
+                   for e in state.events)
         assert "servo 1 (joint1): Bus Watchdog (98) tripped" in caplog.text
+        bus.cycle([1.0, 1.0, 1.0])
+        assert fake.get(1, 102, 2) == 257  # the goal is writable again
+
+
+def test_a_host_stall_longer_than_half_the_watchdog_polls_at_once(fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=0.1)) as bus:  # no periodic poll in this test
+        bus.cycle([0.0, 0.0, 0.0])
+        polls = bus.state().error_polls
+        time.sleep(0.01)
+        bus.cycle([0.0, 0.0, 0.0])
+        assert bus.state().error_polls == polls  # 10 ms: no reason to look
+        for t in fake.tables.values():
+            t[98] = 0xFF  # what a 100 ms watchdog does while the host is stopped
+        time.sleep(0.12)
+        bus.cycle([0.5, 0.5, 0.5])
+        state = bus.state()
+        assert state.error_polls == polls + 1 and state.watchdog_rearms == 3
+        assert all(fake.tables[i][98] == WATCHDOG for i in (1, 2, 3))
+        assert any("silence of the host since the last poll: 0.1" in e.text for e in state.events)
+        bus.cycle([0.5, 0.5, 0.5])
+        assert all(fake.get(i, 102, 2) > 0 for i in (1, 2, 3)) and bus.cycle([0.5] * 3).ok
 
 
 def test_reboot_on_error_reboots_and_reconfigures(fake: FakeServos) -> None:
@@ -629,6 +675,167 @@ def test_reboot_on_error_reboots_and_reconfigures(fake: FakeServos) -> None:
         r = bus.cycle([0.3, 0.3, 0.3])
         assert r.ok and r.eta_rad[2] == pytest.approx(-65 * RAD_PER_TICK)
         assert fake.tables[3][64] == 1 and fake.get(3, 102, 2) > 0
+
+
+def configure_writes() -> list[tuple[int, int]]:
+    """The acknowledged writes of the start-up configuration and torque on, in order."""
+    return [(64, 0), (9, 0), (11, 0), (38, LIMIT_LSB), (98, 0), (98, WATCHDOG), (102, 0),
+            (64, 1)]
+
+
+def test_a_restarted_servo_is_seen_in_the_cycle_it_answers_and_recovered(
+        fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=0.1)) as bus:
+        for _ in range(3):
+            bus.cycle([0.3, 0.3, 0.3])
+            time.sleep(0.01)
+        fake.writes.clear()
+        fake.restart(2)  # power lost and back: RAM zero, tick from 0
+        r = bus.cycle([0.3, 0.3, 0.3])
+        state = bus.state()
+        assert state.restarts == 1 and state.recoveries == 1
+        assert [(a, v) for i, a, v, kind in fake.writes if i == 2 and kind == "write"] == \
+            configure_writes()
+        assert fake.tables[2][64] == 1 and fake.tables[2][98] == WATCHDOG
+        assert r.torque_enabled == (True, True, True) and not any(r.restarted)
+        texts = [e.text for e in state.events]
+        assert any("servo 2 (joint2): torque off: servo restarted (Realtime Tick (120) "
+                   "restarted" in t for t in texts)
+        assert any("servo 2 (joint2): recovered after its restart" in t for t in texts)
+        assert bus.cycle([0.3, 0.3, 0.3]).ok and fake.get(2, 102, 2) > 0
+
+
+def test_without_recover_power_loss_a_restarted_servo_stays_limp_and_reported(
+        fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=0.1, recover_power_loss=False)) as bus:
+        bus.cycle([0.3, 0.3, 0.3])
+        time.sleep(0.01)
+        fake.writes.clear()
+        fake.restart(3)
+        r = bus.cycle([0.3, 0.3, 0.3])
+        assert r.restarted == (False, False, True) and r.torque_enabled == (True, True, False)
+        assert not r.ok
+        for _ in range(3):
+            r = bus.cycle([0.3, 0.3, 0.3])
+        assert r.restarted[2] and fake.tables[3][64] == 0  # never torqued on behind our back
+        assert (3, 64, 1) not in [w[:3] for w in fake.writes]
+        problems = bus.state().problems
+        assert [(p.name, p.severe) for p in problems] == [("joint3", True)]
+        assert problems[0].text.startswith("joint3 (servo 3): torque off: servo restarted")
+        assert "recover_power_loss is false" in problems[0].text
+        bus.disable_torque()
+        fake.set(3, 102, 2, LIMIT_LSB)  # what the XM430 has after a power-on
+        bus.enable_torque()  # the next torque-on configures it again, Goal Current 0 first
+        assert fake.get(3, 102, 2) == 0 and fake.tables[3][64] == 1
+        assert bus.cycle([0.3, 0.3, 0.3]).ok and not bus.state().problems
+
+
+def test_a_standing_realtime_tick_is_checked_and_is_no_restart_if_the_ram_is_intact(
+        fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=0.1)) as bus:
+        bus.cycle([0.0, 0.0, 0.0])
+        fake.tick_runs = False  # a servo whose tick misbehaves, its RAM as written
+        for _ in range(3):
+            time.sleep(0.1)
+            assert bus.cycle([0.0, 0.0, 0.0]).ok
+        state = bus.state()
+        assert state.tick_false_alarms >= 3 and state.restarts == 0
+
+
+def test_the_poll_sees_a_restart_the_tick_missed(fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=20.0, recover_power_loss=False)) as bus:
+        bus.cycle([0.0, 0.0, 0.0])
+        booted = fake.booted[1]
+        fake.restart(1)
+        fake.booted[1] = booted  # by chance the tick goes on as before
+        deadline = time.monotonic() + 1.0
+        while not bus.cycle([0.0, 0.0, 0.0]).restarted[0]:
+            assert time.monotonic() < deadline, "restart not seen"
+            time.sleep(0.01)
+        assert "Bus Watchdog (98) reads 0" in bus.state().problems[0].text
+
+
+def test_an_error_outside_the_shutdown_set_is_reported_and_the_servo_still_commanded(
+        fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=0.1, reboot_on_error=True)) as bus:
+        bus.cycle([0.0, 0.0, 0.0])
+        fake.inject_hardware_error(1, 0x01)  # input voltage: not in Shutdown 0x34
+        assert fake.tables[1][64] == 1
+        bus.cycle([0.0, 0.0, 0.0])  # Alert: the poll runs
+        polls = bus.state().error_polls
+        for _ in range(10):  # every reply still carries Alert: no poll in every cycle
+            r = bus.cycle([1.0, 1.0, 1.0])
+        assert bus.state().error_polls == polls
+        assert r.hardware_error == (0x01, 0, 0) and r.torque_enabled == (True, True, True)
+        assert fake.get(1, 102, 2) == 257  # still commanded
+        assert (REBOOT, 1) not in fake.instructions  # even with reboot_on_error
+        problems = bus.state().problems
+        assert [(p.name, p.severe) for p in problems] == [("joint1", False)]
+        assert "0x01 (input voltage), not in its Shutdown (63) set 0x34: torque stays on" in \
+            problems[0].text
+
+
+def test_an_error_outside_the_shutdown_set_does_not_refuse_the_start_up(
+        fake: FakeServos) -> None:
+    fake.inject_hardware_error(3, 0x01)
+    with Xm430Bus(config(fake)) as bus:
+        assert fake.tables[3][64] == 1 and bus.state().hardware_error == (0, 0, 0x01)
+        assert any("at start-up, not in its Shutdown (63) set" in e.text
+                   for e in bus.state().events)
+
+
+def test_torque_on_is_refused_for_a_latched_shutdown_error(fake: FakeServos) -> None:
+    bus = Xm430Bus(config(fake))
+    try:
+        bus.open(torque=False)
+        fake.inject_hardware_error(2, 0x20)
+        with pytest.raises(Xm430BusError, match=r"servo 2 \(joint2\): Hardware Error Status "
+                                                r"\(70\) = 0x20 \(overload\) before Torque "
+                                                r"Enable, latched until REBOOT"):
+            bus.enable_torque()
+        assert torque_off_everywhere(fake) and bus.is_open
+    finally:
+        bus.close()
+
+
+def test_a_saturated_current_limit_is_reported_after_the_threshold(fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=0.1, saturation_report_s=0.2)) as bus:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.1:
+            bus.cycle([0.0, 10.0, 0.0])
+        assert not bus.state().problems  # saturated, not yet for long
+        while time.monotonic() - t0 < 0.3:
+            r = bus.cycle([0.0, 10.0, 0.0])
+        assert r.saturated_s[1] > 0.2 and r.saturated_s[0] == 0.0
+        problems = bus.state().problems
+        assert [(p.name, p.severe) for p in problems] == [("joint2", False)]
+        assert problems[0].text.startswith("joint2 (servo 2): current limit saturated for 0.")
+        assert fake.get(2, 102, 2) == LIMIT_LSB and bus.is_open  # the bus keeps running
+        bus.cycle([0.0, 0.5, 0.0])
+        assert not bus.state().problems
+        assert any("no longer saturated" in e.text for e in bus.state().events)
+
+
+def test_crc_errors_are_counted(fake: FakeServos) -> None:
+    with Xm430Bus(config(fake, error_poll_hz=0.1)) as bus:
+        fake.corrupt[3] = 1
+        fake.corrupt[1] = 1
+        assert not any(bus.cycle([0.0, 0.0, 0.0]).stale)
+        state = bus.state()
+        assert state.corrupt_replies == 2 and state.read_retries == 1
+
+
+def test_the_runner_asks_for_sched_fifo_and_warns_once_when_refused(
+        fake: FakeServos, caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING), running(fake, realtime_priority=10) as runner:
+        wait_for(lambda: runner.state().cycles > 3)
+        policy = os.sched_getscheduler(runner._thread.native_id)
+        refused = runner.state().realtime_refused
+        if policy == os.SCHED_FIFO:  # allowed here (CAP_SYS_NICE / RLIMIT_RTPRIO)
+            assert refused is None
+        else:
+            assert refused is not None and "SCHED_FIFO 10 refused" in refused
+            assert caplog.text.count("SCHED_FIFO 10 refused") == 1
 
 
 # --- shutdown --------------------------------------------------------------------------------

@@ -195,3 +195,28 @@ def test_a_corrupt_reply_is_retried_and_a_hardware_error_is_decoded():
             time.sleep(0.01)
         assert bus.state().hardware_error[1] & 0b100000
         assert "overload" in " ".join(decode_hardware_error(bus.state().hardware_error[1])).lower()
+
+
+def test_a_servo_restarted_while_limp_is_configured_again_before_its_torque_goes_on():
+    # after a power-on the XM430's Goal Current is its Current Limit: torque on without the
+    # start-up configuration would give the joint full current
+    with bus_only() as (emulator, bus):
+        runner = Xm430BusRunner(bus, 100.0)
+        runner.open()  # configured, torque off (a managed node's configure)
+        try:
+            emulator.lose_power(2, 0.05)
+            time.sleep(0.2)
+            # power-on value: Current Limit (38), 669 for the 1.8 A configured (EEPROM, kept)
+            assert emulator.status().servos[2].goal_current == 669
+            n = len(emulator.status().writes)
+            runner.activate()
+            writes = [(w.address, w.value) for w in emulator.status().writes[n:]
+                      if w.dxl_id == 2]
+            torque_on = writes.index((64, 1))
+            assert (102, 0) in writes[:torque_on] and (98, 5) in writes[:torque_on]
+            assert all(a != 102 or v == 0 for a, v in writes[:torque_on])
+            time.sleep(0.1)
+            assert runner.latest().ok and emulator.torque_enabled(2)
+        finally:
+            runner.stop()
+        assert not emulator.any_torque_enabled()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Iterator
 
@@ -533,3 +534,115 @@ def test_twin_joint_torques_follow_every_change_of_the_servos(twin_bus):
     assert torques_after_a_while()[2] == 0.0
     emu.stop()  # an inactive bus applies no torque
     np.testing.assert_array_equal(torques_after_a_while(), np.zeros(3))
+
+
+# -- the faults of the campaign (inject by name) ----------------------------------------------
+
+REALTIME_TICK, SHUTDOWN, HOMING_OFFSET = 120, 63, 20
+
+
+def test_inject_refuses_unknown_faults_and_bad_arguments_naming_them(emu):
+    for spec, message in [
+            ("melt:1", "inject 'melt:1': unknown fault 'melt'"),
+            ("overload", "inject 'overload': overload takes 1 argument"),
+            ("overload:9", "inject 'overload:9': no servo '9' (servos 1, 2, 3)"),
+            ("crc:all:1.5", "inject 'crc:all:1.5': the fraction must be in [0, 1]"),
+            ("crc:2:x", "inject 'crc:2:x': the fraction must be in [0, 1]"),
+            ("power_loss:2:0", "inject 'power_loss:2:0': the seconds must be in (0, 60]"),
+            ("power_loss:2:nan", "inject 'power_loss:2:nan': the seconds"),
+            ("replug:2", "inject 'replug:2': servo 2 is not unplugged")]:
+        with pytest.raises(ValueError, match=re.escape(message)):
+            emu.inject(spec)
+    assert emu.inject("crc", "all:0.05") == \
+        "every servo: 5 % of the replies with a bad CRC, at random, until clear"
+    assert all(s.crc_fraction == 0.05 for s in emu.status().servos.values())
+
+
+def test_no_reply_and_clear(host, emu):
+    assert "servo 1: no reply" in emu.inject("no_reply:1")
+    assert host.ph.ping(host.port, 1)[1] == COMM_RX_TIMEOUT
+    assert host.write(1, LED, 1, 1)[0] == COMM_RX_TIMEOUT
+    assert emu.inject("clear").startswith("every fault cleared")
+    assert host.ok_read(1, LED, 1) == 1  # executed though unanswered
+
+
+def test_a_fraction_of_crc_errors_is_random_and_sustained(host, emu):
+    emu.inject("crc:2:0.25")
+    results = [host.ph.ping(host.port, 2)[1] for _ in range(200)]
+    corrupt = results.count(COMM_RX_CORRUPT)
+    assert 25 <= corrupt <= 80 and results.count(COMM_SUCCESS) == 200 - corrupt
+    assert all(host.ph.ping(host.port, 1)[1] == COMM_SUCCESS for _ in range(20))  # only 2
+    emu.inject("clear")
+    assert all(host.ph.ping(host.port, 2)[1] == COMM_SUCCESS for _ in range(20))
+
+
+def test_an_error_bit_outside_the_shutdown_set_keeps_the_torque_on(host, emu):
+    current_mode_torque_on(host, 1, 100)
+    assert "not in Shutdown 0x34: torque stays on" in emu.inject("input_voltage:1")
+    value, result, error = host.read(1, HW_ERROR, 1)
+    assert (value, result, error) == (0x01, COMM_SUCCESS, dxl.ALERT)
+    assert host.read(1, TORQUE_ENABLE, 1)[0] == 1
+    assert host.write(1, GOAL_CURRENT, 2, 200) == (COMM_SUCCESS, dxl.ALERT)  # still commanded
+    assert emu.status().servos[1].applied_current_A == pytest.approx(200 * 2.69e-3)
+    assert emu.torque_enabled(1)
+    assert "in Shutdown 0x34: torque off" in emu.inject("overload:1")
+    assert not emu.torque_enabled(1) and emu.status().servos[1].applied_current_A == 0.0
+
+
+def test_a_power_loss_silences_the_servo_then_it_restarts_with_its_ram_at_the_defaults(
+        host, emu):
+    host.ok_write(2, HOMING_OFFSET, 4, 7)  # EEPROM: kept
+    current_mode_torque_on(host, 2, 150)
+    host.ok_write(2, BUS_WATCHDOG, 1, 25)
+    time.sleep(0.4)
+    assert host.ok_read(2, REALTIME_TICK, 2) >= 400
+    assert "power lost for 0.3 s" in emu.inject("power_loss:2:0.3")
+    servo = emu.status().servos[2]
+    assert not servo.powered and not servo.torque_enabled and servo.applied_current_A == 0.0
+    t0 = time.monotonic()
+    assert host.ph.ping(host.port, 2)[1] == COMM_RX_TIMEOUT
+    assert host.write(2, LED, 1, 1)[0] == COMM_RX_TIMEOUT  # hears nothing either
+    assert host.ph.ping(host.port, 1)[1] == COMM_SUCCESS
+    while host.ph.ping(host.port, 2)[1] != COMM_SUCCESS:
+        assert time.monotonic() - t0 < 2.0, "the servo did not come back"
+    assert time.monotonic() - t0 >= 0.25
+    assert host.ok_read(2, REALTIME_TICK, 2) < 100  # counts again from 0
+    assert host.ok_read(2, TORQUE_ENABLE, 1) == 0
+    assert host.ok_read(2, BUS_WATCHDOG, 1) == 0
+    assert host.ok_read(2, GOAL_CURRENT, 2) == 1193  # at Current Limit, as at power-on
+    assert host.ok_read(2, LED, 1) == 0  # the write while without power was never heard
+    assert host.ok_read(2, OPERATING_MODE, 1) == 0 and host.ok_read(2, HOMING_OFFSET, 4) == 7
+    assert host.ok_read(2, SHUTDOWN, 1) == 0x34
+    assert emu.status().servos[2].powered
+
+
+def test_unplug_until_replug(host, emu):
+    current_mode_torque_on(host, 3, 100)
+    emu.inject("unplug:3")
+    time.sleep(0.1)
+    assert host.ph.ping(host.port, 3)[1] == COMM_RX_TIMEOUT
+    assert not emu.any_torque_enabled()  # (the others were never on)
+    assert "plugged in again: restarted" in emu.inject("replug:3")
+    assert host.ph.ping(host.port, 3)[1] == COMM_SUCCESS
+    assert host.ok_read(3, TORQUE_ENABLE, 1) == 0 and host.ok_read(3, REALTIME_TICK, 2) < 50
+    emu.inject("unplug:3")
+    emu.inject("clear")  # plugs it in again too
+    assert host.ph.ping(host.port, 3)[1] == COMM_SUCCESS
+
+
+def test_every_goal_current_received_is_summed_up_also_those_refused(host, emu):
+    host.ok_write(1, OPERATING_MODE, 1, 0)
+    host.ok_write(1, CURRENT_LIMIT, 2, 600)
+    for value in (100, -250, 600):
+        host.ok_write(1, GOAL_CURRENT, 2, value)
+    assert host.write(1, GOAL_CURRENT, 2, 700) == (COMM_SUCCESS, dxl.ERR_DATA_LIMIT)
+    group = GroupSyncWrite(host.port, host.ph, GOAL_CURRENT, 2)
+    group.addParam(1, list((-601 % 65536).to_bytes(2, "little")))
+    group.addParam(2, [5, 0])
+    assert group.txPacket() == COMM_SUCCESS
+    host.ph.ping(host.port, 1)  # the sync write has been handled
+    goals = emu.status().servos
+    assert goals[1].goal_currents == (5, -601, 700, 2)
+    assert goals[2].goal_currents == (1, 5, 5, 0)
+    assert goals[3].goal_currents == (0, None, None, 0)
+    assert host.ok_read(1, GOAL_CURRENT, 2) == 600  # the refused ones were not applied
