@@ -36,8 +36,42 @@ What goes on the wire (checked against PX4's ``mavlink_receiver.cpp`` and the PX
 * COMMAND_LONG with COMMAND_ACK handling (MAVLink command protocol): resend with the
   confirmation field incremented on timeout; IN_PROGRESS stops the resending and waits on.
 
+What is obeyed: only the configured autopilot, ``autopilot_system_id`` /
+``autopilot_component_id`` (PX4's defaults MAV_SYS_ID = 1, MAV_COMP_ID_AUTOPILOT1 = 1; 0 for
+either: the first autopilot HEARTBEAT heard, MAV_TYPE not GCS, fixes it). HEARTBEATs, ACKs,
+STATUSTEXTs, SYS_STATUS and TIMESYNC requests from any other system or component are ignored,
+counted (``foreign_messages``) and named in a throttled warning: another vehicle or ground
+station on the same radio cannot change the mode, arming state or battery the link reports.
+On a ``udpin`` link, once the autopilot is known, our frames go only to the addresses whose
+datagrams come from it (pymavlink 2.4.50 sends every frame to every address it has ever heard
+from: any datagram to our port would earn its sender a copy of the stream).
+
+What is read from the autopilot:
+
+* HEARTBEAT: link liveness, armed, PX4 mode (``px4_custom_mode.h``). :meth:`Px4Link.flight_mode`
+  gives (armed, mode, link alive) without a lock or a snapshot, for a 200 Hz loop;
+  ``mode_changes`` counts every change of armed or mode the HEARTBEATs show (after the first).
+* STATUSTEXT: PX4 sends a text longer than 50 bytes in chunks with one ``id`` and increasing
+  ``chunk_seq`` (``streams/STATUSTEXT.hpp``); they are joined into one :class:`StatusText` and
+  one log line (:class:`~.mavlink_util.StatusTextAssembler`). A text whose last chunk does not
+  come is recorded, ``complete`` False, after ``statustext_chunk_timeout_s`` or when the next
+  text starts. A trailing tab (PX4's mark of a text it also sends as an event) is dropped.
+* SYS_STATUS: the battery; ``battery_low`` once the remaining charge is at or below
+  ``battery_low_pct`` or PX4 has warned about its battery in a STATUSTEXT ("Low battery level!
+  Return advised", "Critical battery level, land now", …; kept until the link stops).
+
+Signing (``signing_key_file``): every frame sent is signed; unsigned or wrongly signed frames are
+refused except PX4's unsigned allow-list; a signature is checked signature-first
+(:func:`~.mavlink_util.install_signature_check`). The key file must be a private regular file
+(no symlink, nothing for group/others). The signing timestamp persists across runs as the
+MAVLink guide asks: read at start from ``signing_timestamp_file`` (default
+``<key file>.timestamp``), the first timestamp = max(stored + 1, clock), written back atomically
+(mode 0600) at once, every 10 s by the service thread (which also advances the timestamp to the
+clock if it lags, so that an autopilot that rebooted accepts the stream as new) and at the stop.
+
 Threads: a receiver (the only reader), a setpoint sender on absolute deadlines (none for a
-caller that sends), and a service thread (HEARTBEAT, ODOMETRY, link watchdog). Every read and
+caller that sends), and a service thread (HEARTBEAT, ODOMETRY, link watchdog, STATUSTEXT chunk
+timeout, signing timestamp). Every read and
 write of the pymavlink connection holds one lock: its sequence numbers and signing timestamps
 are not thread-safe. A :meth:`Px4Link.kill` aborts a running command sequence
 (:class:`Px4Aborted`): nothing of it is sent after the kill.
@@ -51,10 +85,12 @@ time_boot_ms, time_usec and TIMESYNC count from the construction of the link.
 from __future__ import annotations
 
 import collections
+import errno
 import logging
 import math
 import os
 import queue
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -78,7 +114,11 @@ from .mavlink_util import (
     PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_OFFBOARD,
     SigningKeyError,
+    SigningTimestampError,
+    StatusTextAssembler,
     accept_unsigned,
+    initial_signing_timestamp,
+    install_signature_check,
     load_signing_key,
     mav_cmd_name,
     mav_result_name,
@@ -87,7 +127,10 @@ from .mavlink_util import (
     parse_url,
     px4_mode_decode,
     px4_mode_name,
+    read_signing_timestamp,
     signing_timestamp_now,
+    signing_timestamp_path,
+    write_signing_timestamp,
 )
 from .timing import ThrottledLog, make_thread_realtime, next_deadline
 
@@ -105,6 +148,15 @@ _WARN_INTERVAL_S = 1.0
 _KILL_ATTEMPT_TIMEOUT_S = 0.25
 _MOCAP_FUTURE_TOLERANCE_S = 0.01
 _AGE_HISTORY = 100_000  # setpoint ages kept: over 8 min at 200 Hz
+_SIGNING_SAVE_PERIOD_S = 10.0  # the MAVLink guide asks for at least once a minute
+_FOREIGN_WARN_INTERVAL_S = 10.0  # per foreign source
+
+BATTERY_WARNING = re.compile(
+    r"\b(low|critical|dangerous|emergency) battery\b|\bbattery (level )?(low|critical)\b",
+    re.IGNORECASE)
+"""A STATUSTEXT of PX4 about its battery: "Low battery level! Return advised" (PX4 ≤ 1.13),
+"Low battery level, return advised", "Critical battery level, land now", "Emergency battery
+level, land immediately" (PX4 ≥ 1.14's failsafe texts), …"""
 
 
 @dataclass(frozen=True)
@@ -119,6 +171,15 @@ class Px4LinkConfig:
                                description="our MAVLink system id (255: ground station)")
     source_component: int = param(190, min=1, max=255, read_only=True,
                                   description="our component id (190: MAV_COMP_ID_MISSIONPLANNER)")
+    autopilot_system_id: int = param(1, min=0, max=255, read_only=True,
+                                     description="system id of the autopilot obeyed (PX4's "
+                                                 "MAV_SYS_ID); messages of any other are "
+                                                 "ignored and counted; 0: the first autopilot "
+                                                 "heard")
+    autopilot_component_id: int = param(1, min=0, max=255, read_only=True,
+                                        description="its component id (1: "
+                                                    "MAV_COMP_ID_AUTOPILOT1, PX4's); 0: the "
+                                                    "first autopilot heard")
     setpoint_rate_hz: float = param(200.0, units="Hz", min=10.0, max=500.0,
                                     description="SET_ATTITUDE_TARGET stream rate (of the sender "
                                                 "thread; a caller that sends sets its own)")
@@ -157,10 +218,23 @@ class Px4LinkConfig:
     signing_key_file: str | None = param(None, read_only=True,
                                          description="MAVLink 2 signing key file: 32 raw bytes or "
                                                      "64 hex characters, mode 0600; null: none")
+    signing_timestamp_file: str | None = param(None, read_only=True,
+                                               description="where the signing timestamp is "
+                                                           "kept across runs (written mode "
+                                                           "0600); null: '<signing_key_file>"
+                                                           ".timestamp'")
     signing_link_id: int = param(1, min=1, max=255, read_only=True,
                                  description="link id in our signatures")
     statustext_history: int = param(32, min=1, max=1000,
                                     description="STATUSTEXT messages kept")
+    statustext_chunk_timeout_s: float = param(0.5, units="s", positive=True, max=5.0,
+                                              description="a multi-part STATUSTEXT whose last "
+                                                          "chunk has not come this long after "
+                                                          "the previous one is recorded "
+                                                          "incomplete")
+    battery_low_pct: float = param(20.0, units="%", min=0.0, max=100.0,
+                                   description="battery_low at or below this remaining charge "
+                                               "(SYS_STATUS battery_remaining)")
     thrust: ThrustModelConfig = section(ThrustModelConfig, "newtons → PX4 normalized thrust")
 
     def __post_init__(self) -> None:
@@ -217,11 +291,15 @@ class BatteryState:
 
 @dataclass(frozen=True)
 class StatusText:
-    """One STATUSTEXT: MAV_SEVERITY (0 emergency … 7 debug) and text."""
+    """One text of the autopilot, joined from its STATUSTEXT chunks: MAV_SEVERITY (0 emergency …
+    7 debug), the text, and ``complete`` (False: a chunk is missing, or the last chunk never
+    came; see :class:`~.mavlink_util.AssembledText`). ``stamp_s``: when it was complete (link
+    clock)."""
 
     stamp_s: float
     severity: int
     text: str
+    complete: bool = True
 
 
 @dataclass(frozen=True)
@@ -238,7 +316,9 @@ class Px4LinkState:
     sub_mode: int
     mode: str  # 'OFFBOARD', 'AUTO.LAND', …
     system_status: int  # MAV_STATE
+    mode_changes: int  # changes of armed or mode seen in HEARTBEATs (the first one excluded)
     battery: BatteryState
+    battery_low: bool  # remaining ≤ battery_low_pct, or PX4 warned about its battery
     setpoints_sent: int
     setpoints_rejected: int
     setpoint_late_ticks: int  # sender periods skipped because the thread ran late
@@ -248,7 +328,8 @@ class Px4LinkState:
     mocap_age_s: float | None  # age of the newest MOCAP pose; forwarded while < mocap_timeout_s
     signing: bool
     signing_rejected: int  # incoming messages refused for a missing or bad signature
-    statustexts: tuple[StatusText, ...]
+    foreign_messages: int  # messages from a system/component other than the autopilot's
+    statustexts: tuple[StatusText, ...]  # the newest statustext_history, oldest first
 
 
 @dataclass(frozen=True)
@@ -276,6 +357,15 @@ class _MocapPose:
 class _AckWaiter:
     command: int
     acks: queue.Queue
+
+
+def _frame_source(data: bytes) -> tuple[int, int] | None:
+    """(system, component) in the header of the MAVLink frame ``data`` starts with, or None."""
+    if len(data) >= 10 and data[0] == 0xFD:  # MAVLink 2
+        return data[5], data[6]
+    if len(data) >= 6 and data[0] == 0xFE:  # MAVLink 1
+        return data[3], data[4]
+    return None
 
 
 def _finite(values: Sequence[float]) -> bool:
@@ -318,6 +408,7 @@ class Px4Link:
         self._started = False
         self._stopped = False
         self._signing = False
+        self._signing_timestamp_file: str | None = None
 
         self._target: tuple[int, int] | None = None
         self._last_heartbeat_s: float | None = None
@@ -326,11 +417,19 @@ class Px4Link:
         self._armed = False
         self._custom_mode = 0
         self._system_status = 0
+        self._heard = False  # a first HEARTBEAT of the autopilot: the reference of mode_changes
+        self._mode_changes = 0
+        self._flight: tuple[bool, str, bool] = (False, px4_mode_name(0, 0), False)
         self._battery = BatteryState()
+        self._battery_warned = False
         self._statustexts: collections.deque[StatusText] = collections.deque(
             maxlen=self.config.statustext_history)
         self._statustext_count = 0
+        self._chunks = StatusTextAssembler(self.config.statustext_chunk_timeout_s)
         self._ignored_heartbeats: set[tuple[int, int, int, int]] = set()
+        self._foreign: dict[tuple[int, int], list] = {}  # source → [count, message types]
+        self._udp_sources: dict[Any, tuple[int, int] | None] = {}  # udpin, before discovery
+        self._foreign_messages = 0
         self._messages_received = 0
         self._ack_waiters: list[_AckWaiter] = []
 
@@ -351,6 +450,7 @@ class Px4Link:
         self._pose_cov, self._vel_cov, self._vel_cov_unknown = self._odometry_covariances()
 
         self._throttle = ThrottledLog(self._log, _WARN_INTERVAL_S)
+        self._foreign_throttle = ThrottledLog(self._log, _FOREIGN_WARN_INTERVAL_S)
 
     # --- life cycle --------------------------------------------------------------------------
 
@@ -403,16 +503,58 @@ class Px4Link:
                                                   source_component=cfg.source_component)
         except Exception as err:
             raise Px4OpenError(cfg.url, f"cannot open: {err}") from err
+        if getattr(conn, "udp_server", False) and hasattr(conn, "clients"):
+            conn.recv = self._udp_recv  # pymavlink's mavudp.recv_msg calls self.recv()
         if conn.WIRE_PROTOCOL_VERSION != "2.0":
             conn.close()
             raise Px4LinkError(f"pymavlink opened {cfg.url!r} as MAVLink "
                                f"{conn.WIRE_PROTOCOL_VERSION}; MAVLink 2 is required")
         if key is not None:
+            try:
+                initial = self._restore_signing_timestamp()
+            except Px4LinkError:
+                conn.close()
+                raise
             conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=accept_unsigned,
-                               initial_timestamp=signing_timestamp_now(),
-                               link_id=cfg.signing_link_id)
+                               initial_timestamp=initial, link_id=cfg.signing_link_id)
+            install_signature_check(conn.mav)
             self._signing = True
         return conn
+
+    def _restore_signing_timestamp(self) -> int:
+        """The first signing timestamp, max(stored + 1, clock), written back at once (so that an
+        unwritable place fails here, at the start, naming the file)."""
+        cfg = self.config
+        path = signing_timestamp_path(cfg.signing_key_file, cfg.signing_timestamp_file)
+        try:
+            stored = read_signing_timestamp(path)
+            initial = initial_signing_timestamp(stored)
+            write_signing_timestamp(path, initial)
+        except SigningTimestampError as err:
+            raise Px4LinkError(str(err)) from None
+        self._signing_timestamp_file = path
+        self._log.info("signing timestamp %d (%s)", initial,
+                       "from the clock" if stored is None or initial > stored + 1
+                       else f"stored in {path}")
+        return initial
+
+    def _save_signing_timestamp(self, *, catch_up: bool) -> None:
+        """Write the next signing timestamp to its file; ``catch_up``: first advance it to the
+        clock if it lags (pymavlink counts it up by one per frame only). A failed write is
+        logged, not raised: the link goes on."""
+        path = self._signing_timestamp_file
+        if path is None:
+            return
+        with self._io:
+            signing = self._conn.mav.signing
+            if catch_up:
+                signing.timestamp = max(signing.timestamp, signing_timestamp_now())
+            timestamp = signing.timestamp
+        try:
+            write_signing_timestamp(path, timestamp)
+        except SigningTimestampError as err:
+            if self._throttle.may("signing timestamp"):
+                self._log.error("%s: the next run may reuse timestamps", err)
 
     def stop(self) -> None:
         """Stop streaming, join the threads and close the connection; idempotent."""
@@ -432,6 +574,9 @@ class Px4Link:
                 thread.join(timeout=2.0)
                 if thread.is_alive():
                     self._log.error("PX4 link thread %s did not stop", thread.name)
+        if self._conn is not None and self._signing:
+            self._save_signing_timestamp(catch_up=False)
+        self._expire_chunks(math.inf)  # a text still being assembled: recorded, incomplete
         if self._conn is not None:
             with self._io:
                 try:
@@ -441,6 +586,7 @@ class Px4Link:
         with self._lock:
             self._link_alive = False
             self._link_reason = "stopped"
+            self._update_flight()
 
     def __enter__(self) -> Px4Link:
         self.start()
@@ -476,6 +622,7 @@ class Px4Link:
             raise Px4LinkError(self._no_autopilot_reason(timeout_s))
 
     def _no_autopilot_reason(self, timeout_s: float) -> str:
+        """(lock held) Why no autopilot was discovered, with what was heard instead."""
         parts = [f"no autopilot HEARTBEAT within {timeout_s:.1f} s on {self.config.url!r}"]
         if self._stopped:
             parts.append("the link is stopped")
@@ -485,6 +632,14 @@ class Px4Link:
         if rejected:
             parts.append(f"{rejected} messages refused for a missing or wrong signature "
                          f"(same key on both ends?)")
+        foreign = sorted((src, kinds) for src, (_, kinds) in self._foreign.items()
+                         if "HEARTBEAT" in kinds)
+        if foreign:
+            cfg = self.config
+            seen = ", ".join(f"sys {s} comp {c}" for (s, c), _ in foreign)
+            parts.append(f"HEARTBEATs ignored from {seen}: not autopilot_system_id "
+                         f"{cfg.autopilot_system_id} / autopilot_component_id "
+                         f"{cfg.autopilot_component_id}")
         if self._ignored_heartbeats:
             seen = ", ".join(f"sys {s} comp {c} type {t} autopilot {a}"
                              for s, c, t, a in sorted(self._ignored_heartbeats))
@@ -505,14 +660,39 @@ class Px4Link:
                 heartbeat_age_s=None if self._last_heartbeat_s is None
                 else now - self._last_heartbeat_s,
                 armed=self._armed, main_mode=main, sub_mode=sub, mode=px4_mode_name(main, sub),
-                system_status=self._system_status, battery=self._battery,
+                system_status=self._system_status, mode_changes=self._mode_changes,
+                battery=self._battery, battery_low=self._battery_low(),
                 setpoints_sent=self._setpoints_sent, setpoints_rejected=self._setpoints_rejected,
                 setpoint_late_ticks=self._late_ticks,
                 stream_started_s=self._running_stream_start_s(now),
                 odometry_sent=self._odometry_sent, mocap_rejected=self._mocap_rejected,
                 mocap_age_s=None if self._mocap is None else now - self._mocap.stamp_s,
                 signing=self._signing, signing_rejected=self._signing_rejected(),
+                foreign_messages=self._foreign_messages,
                 statustexts=tuple(self._statustexts))
+
+    def flight_mode(self) -> tuple[bool, str, bool]:
+        """(armed, PX4 mode name as in :attr:`Px4LinkState.mode`, link alive), as of the last
+        HEARTBEAT and link check: one attribute read, no lock, no snapshot (for the controller's
+        200 Hz loop). The three are consistent with each other."""
+        return self._flight
+
+    @property
+    def mode_changes(self) -> int:
+        """Changes of armed or mode the autopilot's HEARTBEATs have shown since the first one:
+        compare it with an earlier value to know that PX4 changed something meanwhile."""
+        return self._mode_changes
+
+    def _update_flight(self) -> None:
+        """(lock held) Publish the (armed, mode, alive) tuple :meth:`flight_mode` returns."""
+        self._flight = (self._armed, px4_mode_name(*px4_mode_decode(self._custom_mode)),
+                        self._link_alive)
+
+    def _battery_low(self) -> bool:
+        """(lock held)"""
+        remaining = self._battery.remaining_pct
+        return self._battery_warned or (remaining is not None
+                                        and remaining <= self.config.battery_low_pct)
 
     @property
     def setpoints_sent(self) -> int:
@@ -752,8 +932,12 @@ class Px4Link:
         cfg = self.config
         periods = {"heartbeat": 1.0 / cfg.heartbeat_rate_hz,
                    "odometry": 1.0 / cfg.odometry_rate_hz, "watchdog": _WATCHDOG_PERIOD_S}
+        if self._signing:
+            periods["signing"] = _SIGNING_SAVE_PERIOD_S
         start = time.monotonic()
         deadlines = dict.fromkeys(periods, start)
+        if self._signing:
+            deadlines["signing"] = start + _SIGNING_SAVE_PERIOD_S  # written at the start
         while not self._stop.is_set():
             delay = min(deadlines.values()) - time.monotonic()
             if delay > 0.0 and self._stop.wait(delay):
@@ -769,8 +953,11 @@ class Px4Link:
                             mavlink.MAV_STATE_ACTIVE)
                 elif task == "odometry":
                     self._send_odometry(now)
+                elif task == "signing":
+                    self._save_signing_timestamp(catch_up=True)
                 else:
                     self._check_link(now)
+                    self._expire_chunks(now)
                 deadlines[task] = next_deadline(deadline, periods[task], now)[0]
 
     def _check_link(self, now: float) -> None:
@@ -783,6 +970,7 @@ class Px4Link:
             self._link_alive = False
             self._link_reason = f"no autopilot HEARTBEAT for {age:.1f} s"
             reason = self._link_reason
+            self._update_flight()
         self._log.error("PX4 link lost: %s", reason)
         self._notify_link(False, reason)
 
@@ -795,6 +983,39 @@ class Px4Link:
             self._log.exception("on_link_change callback failed")
 
     # --- receiver ----------------------------------------------------------------------------
+
+    def _udp_recv(self, n: int | None = None) -> bytes:
+        """pymavlink's udpin ``recv`` (I/O lock held), except that once the autopilot is known
+        a sender becomes a destination of our frames only if its datagram starts with a frame
+        of the autopilot's ids (see the module docstring)."""
+        conn = self._conn
+        try:
+            data, address = conn.port.recvfrom(65535)
+        except OSError as err:
+            if err.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return b""
+            raise
+        source = _frame_source(data)
+        target = self._target
+        if target is None:
+            self._udp_sources[address] = source
+        if target is None or source == target:
+            conn.clients.add(address)
+            conn.clients_last_alive[address] = time.time()
+        return data
+
+    def _pin_udp_destinations(self, target: tuple[int, int]) -> None:
+        """At discovery: keep as destinations only the addresses the autopilot's frames came
+        from (udpin only)."""
+        conn = self._conn
+        if conn is None or conn.recv != self._udp_recv:
+            return
+        with self._io:
+            keep = {a for a, source in self._udp_sources.items() if source == target}
+            self._udp_sources.clear()
+            for address in conn.clients - keep:
+                conn.clients.discard(address)
+                conn.clients_last_alive.pop(address, None)
 
     def _receive_loop(self) -> None:
         conn = self._conn
@@ -817,12 +1038,12 @@ class Px4Link:
             self._on_heartbeat(msg, src)
             return
         target = self._target
-        if target is None or src[0] != target[0]:
-            return
+        if target is None or src != target:
+            if target is not None or not self._may_be_autopilot(src):
+                self._on_foreign(src, mtype)
+            return  # before discovery: the configured autopilot's, early; not obeyed yet
         if mtype == "STATUSTEXT":
             self._on_statustext(msg)
-        elif src != target:
-            return
         elif mtype == "COMMAND_ACK":
             self._on_command_ack(msg)
         elif mtype == "SYS_STATUS":
@@ -837,9 +1058,40 @@ class Px4Link:
             with self._io:
                 self._conn.mav.timesync_send(int((time.monotonic() - self._t0) * 1e9), msg.ts1)
 
+    def _may_be_autopilot(self, src: tuple[int, int]) -> bool:
+        """``src`` matches the configured autopilot ids (0: any)."""
+        cfg = self.config
+        return (cfg.autopilot_system_id in (0, src[0])
+                and cfg.autopilot_component_id in (0, src[1]))
+
+    def _on_foreign(self, src: tuple[int, int], mtype: str) -> None:
+        """A message from a source that is not the autopilot: counted, named in a warning at
+        most every _FOREIGN_WARN_INTERVAL_S per source."""
+        with self._lock:
+            self._foreign_messages += 1
+            entry = self._foreign.setdefault(src, [0, set()])
+            entry[0] += 1
+            entry[1].add(mtype)
+            count, kinds = entry[0], sorted(entry[1])
+        if self._foreign_throttle.may(f"foreign {src}"):
+            cfg = self.config
+            target = self._target
+            obeyed = (f"system {target[0]} component {target[1]}" if target is not None else
+                      f"autopilot_system_id {cfg.autopilot_system_id} / autopilot_component_id "
+                      f"{cfg.autopilot_component_id}")
+            self._log.warning("ignoring MAVLink from system %d component %d (%d so far: %s): "
+                              "not the autopilot obeyed (%s)", src[0], src[1], count,
+                              ", ".join(kinds), obeyed)
+
     def _on_heartbeat(self, msg: Any, src: tuple[int, int]) -> None:
         now = time.monotonic()
         regained = None
+        discovered = False
+        target = self._target
+        if target is None and not self._may_be_autopilot(src) or \
+                target is not None and src != target:
+            self._on_foreign(src, "HEARTBEAT")
+            return
         with self._lock:
             if self._target is None:
                 if (msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID
@@ -847,13 +1099,12 @@ class Px4Link:
                     self._ignored_heartbeats.add((*src, msg.type, msg.autopilot))
                     return
                 self._target = src
+                discovered = True
                 self._log.info("autopilot discovered: system %d component %d (type %d, "
                                "autopilot %d)", src[0], src[1], msg.type, msg.autopilot)
                 if msg.autopilot != mavlink.MAV_AUTOPILOT_PX4:
                     self._log.warning("autopilot %d is not PX4: modes are decoded as PX4's",
                                       msg.autopilot)
-            elif src != self._target:
-                return
             if not self._link_alive:
                 gap = None if self._last_heartbeat_s is None else now - self._last_heartbeat_s
                 self._link_alive = True
@@ -861,24 +1112,56 @@ class Px4Link:
                                      else f"autopilot HEARTBEAT back after {gap:.1f} s")
                 regained = self._link_reason
             self._last_heartbeat_s = now
-            self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if self._heard and (armed != self._armed or px4_mode_decode(msg.custom_mode)
+                                != px4_mode_decode(self._custom_mode)):
+                self._mode_changes += 1
+            self._heard = True
+            self._armed = armed
             self._custom_mode = msg.custom_mode
             self._system_status = msg.system_status
+            self._update_flight()
             self._changed.notify_all()
+        if discovered:
+            self._pin_udp_destinations(src)
         if regained is not None:
             self._log.info("PX4 link alive: %s", regained)
             self._notify_link(True, regained)
 
     def _on_statustext(self, msg: Any) -> None:
-        text = msg.text
-        if isinstance(text, bytes):
-            text = text.decode("utf-8", "replace")
-        entry = StatusText(time.monotonic(), int(msg.severity), text.rstrip("\x00"))
+        raw = getattr(msg, "_text_raw", None)  # pymavlink's str is cut per chunk, lossy
+        if not isinstance(raw, bytes | bytearray):
+            raw = msg.text if isinstance(msg.text, bytes) else msg.text.encode("utf-8")
+        now = time.monotonic()
         with self._lock:
-            self._statustexts.append(entry)
-            self._statustext_count += 1
+            done = self._chunks.add(int(msg.severity), raw, int(getattr(msg, "id", 0)),
+                                    int(getattr(msg, "chunk_seq", 0)), now)
+            entries = [self._record_text(text, now) for text in done]
+        for entry in entries:
+            self._log_text(entry)
+
+    def _expire_chunks(self, now: float) -> None:
+        """Record the text being assembled if its chunks stopped ``statustext_chunk_timeout_s``
+        ago (``now`` = inf: whatever its age)."""
+        with self._lock:
+            stamp = min(now, time.monotonic())
+            entries = [self._record_text(text, stamp) for text in self._chunks.expire(now)]
+        for entry in entries:
+            self._log_text(entry)
+
+    def _record_text(self, text: Any, now: float) -> StatusText:
+        """(lock held) Keep an assembled text; a battery warning of PX4 sets battery_low."""
+        entry = StatusText(now, text.severity, text.text.rstrip("\t"), text.complete)
+        self._statustexts.append(entry)
+        self._statustext_count += 1
+        if entry.severity <= mavlink.MAV_SEVERITY_WARNING and BATTERY_WARNING.search(entry.text):
+            self._battery_warned = True
+        return entry
+
+    def _log_text(self, entry: StatusText) -> None:
         level = logging.WARNING if entry.severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO
-        self._log.log(level, "PX4: %s", entry.text)
+        self._log.log(level, "PX4: %s%s", entry.text,
+                      "" if entry.complete else " [incomplete: a chunk did not arrive]")
 
     def _on_command_ack(self, msg: Any) -> None:
         cfg = self.config
@@ -1050,10 +1333,14 @@ class Px4Link:
                 self._ack_waiters.remove(waiter)
 
     def _refusal(self, reason: str, texts_before: int) -> str:
-        """``reason``, with the STATUSTEXTs PX4 sent since the command (they say why)."""
+        """``reason``, with the STATUSTEXTs PX4 sent since the command (they say why), the one
+        still being assembled from its chunks included."""
         with self._lock:
             new = min(self._statustext_count - texts_before, len(self._statustexts))
             texts = [t.text for t in list(self._statustexts)[len(self._statustexts) - new:]]
+            pending = self._chunks.pending_text()
+        if pending is not None:
+            texts.append(pending + "…")
         return reason + (f"; autopilot said: {' | '.join(texts)}" if texts else "")
 
     def _wait_heartbeat(self, predicate: Callable[[], bool], what: str,

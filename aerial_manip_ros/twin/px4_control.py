@@ -6,9 +6,10 @@
   torque in [−1, 1] per axis for its mixer; here that output is scaled to N·m by
   ``torque_per_unit_Nm``, which stands in for the mixer and motors.
 - :class:`Px4PositionController`: the position hold and landing descent used by the emulator's
-  AUTO.LOITER and AUTO.LAND, a cascade P (position) → P (velocity) → acceleration → thrust vector,
-  as PX4's ``mc_pos_control`` without its velocity integrators (it uses the true mass, so there is
-  no hover-thrust error to integrate out).
+  AUTO.LOITER, AUTO.LAND and, with the sticks centred, POSCTL (position hold) and ALTCTL
+  (altitude hold, attitude level), a cascade P (position) → P (velocity) → acceleration → thrust
+  vector, as PX4's ``mc_pos_control`` without its velocity integrators (it uses the true mass, so
+  there is no hover-thrust error to integrate out).
 
 Everything is in the plant's frames, W = ENU and B = FLU; the setpoint conversion from PX4's
 NED/FRD happens at the MAVLink boundary. The control laws are invariant under that change of
@@ -209,16 +210,20 @@ class Px4PositionController:
         self._tan_tilt_max = math.tan(math.radians(gains.tilt_max_deg))
 
     def update(self, p_W_B: np.ndarray, v_W_B: np.ndarray, p_sp_W: np.ndarray, yaw_sp_rad: float,
-               *, descend: bool = False) -> tuple[np.ndarray, float]:
+               *, descend: bool = False, hold_horizontal: bool = True
+               ) -> tuple[np.ndarray, float]:
         """(attitude setpoint quaternion of B in W, thrust N) to hold ``p_sp_W`` (m, W) with
         heading ``yaw_sp_rad``; ``descend`` replaces the vertical hold by a descent at the
-        landing speed."""
+        landing speed; ``hold_horizontal`` False holds the altitude only, with no horizontal
+        acceleration (ALTCTL with the sticks centred: level, drifting)."""
         g = self.gains
         e = p_sp_W - p_W_B
         v_sp = np.array([g.pos_p_xy * e[0], g.pos_p_xy * e[1], g.pos_p_z * e[2]])
         if descend:
             v_sp[2] = -g.land_speed_m_s
         a = np.array([g.vel_p_xy, g.vel_p_xy, g.vel_p_z]) * (v_sp - v_W_B)
+        if not hold_horizontal:
+            a[:2] = 0.0
         force = self.mass_kg * (a + np.array([0.0, 0.0, self.gravity_m_s2]))
         force[2] = max(force[2], 0.1 * self.mass_kg * self.gravity_m_s2)
         horizontal = math.hypot(force[0], force[1])

@@ -14,6 +14,9 @@ wire agree by construction:
   ACTIVE when armed, CRITICAL when armed in a failsafe.
 - ATTITUDE and ATTITUDE_TARGET (``attitude_hz``), NED/FRD; SYS_STATUS (``sys_status_hz``) with a
   simulated battery whose current follows the thrust.
+- STATUSTEXT as PX4's ``streams/STATUSTEXT.hpp`` sends it: up to 126 bytes, in 50-byte chunks
+  with one ``id`` (a counter) and ``chunk_seq`` 0, 1, …, the last chunk NUL-padded unless the
+  text fills it (:func:`~aerial_manip_ros.drivers.mavlink_util.statustext_chunks`).
 - COMMAND_LONG / COMMAND_INT → COMMAND_ACK to the sender: DO_SET_MODE (OFFBOARD only with an
   established setpoint stream, AUTO.LOITER, AUTO.LAND), COMPONENT_ARM_DISARM (disarm refused in
   flight unless forced with param2 = 21196, the kill switch), NAV_LAND; refusals answer
@@ -23,14 +26,30 @@ wire agree by construction:
   when armed by PX4's attitude and rate controllers (:mod:`.px4_control`); the normalized thrust
   becomes newtons through the TRUE thrust curve of this vehicle, which differs on purpose from
   the ground station's default :class:`~aerial_manip_ros.core.thrust_model.ThrustModelConfig`.
+  In any other mode a setpoint only keeps the offboard signal alive (PX4's mavlink_receiver
+  publishes it as offboard_control_mode, the attitude setpoint only in OFFBOARD): counted as
+  ``setpoints_ignored``, never flown. Per sender, :meth:`Px4Emulator.status` counts the
+  setpoints taken (``setpoint_sources``) and the frames refused by signing
+  (``rejected_sources``); a setpoint with a non-finite value is refused and counted
+  (``non_finite_setpoints``).
+- Manual modes POSCTL and ALTCTL, entered only by a pilot's RC switch (:meth:`Px4Emulator.inject`
+  ``rc_mode``), with the sticks centred: POSCTL holds position and altitude, ALTCTL altitude
+  with the attitude level (it drifts with what momentum it had).
 - Offboard loss: no setpoint for ``offboard_loss_timeout_s`` (COM_OF_LOSS_T) in OFFBOARD →
   AUTO.LOITER (hold position and heading), STATUSTEXT "Failsafe enabled: no offboard"; after
   ``failsafe_hold_s`` → AUTO.LAND (descend at MPC_LAND_SPEED), auto-disarm
   ``disarm_land_s`` (COM_DISARM_LAND) after touchdown. Auto-disarm also ``disarm_preflight_s``
   (COM_DISARM_PRFLT) after arming if the vehicle never took off.
-- Signing (``signing_key_file``, the link's key-file rules): outgoing messages signed; unsigned or
-  wrongly signed incoming messages rejected and counted, except the ones PX4 accepts unsigned
-  (RADIO_STATUS, ADSB_VEHICLE, COLLISION; ``mavlink_sign_control.cpp``).
+- Signing (``signing_key_file``, the link's key-file rules): outgoing messages signed; unsigned,
+  wrongly signed and replayed incoming messages (a timestamp not after the last of its stream:
+  link id, system, component) rejected and counted, except the ones PX4 accepts unsigned
+  (RADIO_STATUS, ADSB_VEHICLE, COLLISION; ``mavlink_sign_control.cpp``); the signature is checked
+  before the timestamp, as by PX4's MAVLink C library
+  (:func:`~aerial_manip_ros.drivers.mavlink_util.install_signature_check`). With signing on, a
+  second ground station without the key cannot take over the setpoint stream.
+- Faults of a real flight, injected by :meth:`Px4Emulator.inject` (the twin node calls it from a
+  ROS parameter): a pilot's RC mode switch, a dead downlink, a refused OFFBOARD, PX4's own
+  failsafe, a low battery, any (long) STATUSTEXT; see :data:`FAULTS`.
 - ODOMETRY is consumed: counted and kept in :meth:`Px4Emulator.status`. This emulator's estimator
   is the plant's ground truth, so the odometry is used for nothing else; a wrong frame in the
   ground station's ODOMETRY does not show in the flight here (check it against the status).
@@ -43,8 +62,15 @@ phases (hold, touchdown, auto-disarm) on simulated time, which the twin keeps on
 
 Deviations from PX4, chosen for this project:
 
-- Only OFFBOARD, AUTO.LOITER and AUTO.LAND are emulated; other modes are refused. The emulator
-  boots in AUTO.LOITER (Hold) and may be armed there or in OFFBOARD.
+- A ground station's DO_SET_MODE may select OFFBOARD, AUTO.LOITER and AUTO.LAND only; POSCTL
+  and ALTCTL are the pilot's (``rc_mode``); other modes are refused. The emulator boots in
+  AUTO.LOITER (Hold) and may be armed there or in OFFBOARD.
+- PX4 ≥ 1.14 says why a failsafe engaged or a mode is unavailable through its events protocol,
+  which a plain MAVLink link does not decode; its STATUSTEXTs say "Failsafe activated" and
+  "Switching to Offboard is currently not available" (with PX4's trailing tab). The emulator
+  sends those, and an injected reason as a STATUSTEXT of its own.
+- PX4's first STATUSTEXT after boot has id 0, which MAVLink reserves for single-chunk texts; the
+  emulator's ids start at 1 and skip 0.
 - Offboard loss holds, then lands (``failsafe_hold_s``), and stays in the failsafe when the
   stream resumes (the ground station must re-engage OFFBOARD; :meth:`status` reports the
   resumption). PX4 ≥ 1.14 runs COM_OBL_RC_ACT at once and returns to OFFBOARD by itself when
@@ -80,13 +106,16 @@ from ..drivers.mavlink_util import (
     PX4_AUTO_SUB_MODES,
     PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_OFFBOARD,
+    PX4_MAIN_MODES,
     SigningKeyError,
     accept_unsigned,
+    install_signature_check,
     load_signing_key,
     mavutil,
     parse_url,
     px4_mode_encode,
     px4_mode_name,
+    statustext_chunks,
 )
 from ..drivers.mavlink_util import mavlink as mav
 from .plant import PlantState, TwinPlant
@@ -100,10 +129,45 @@ from .px4_control import (
 from .realtime import RealtimeTwin
 
 _AUTO_SUB = {name: sub for sub, name in PX4_AUTO_SUB_MODES.items()}
+_MAIN = {name: main for main, name in PX4_MAIN_MODES.items()}
 MODE_OFFBOARD = (PX4_MAIN_MODE_OFFBOARD, 0)
 MODE_LOITER = (PX4_MAIN_MODE_AUTO, _AUTO_SUB["LOITER"])
 MODE_LAND = (PX4_MAIN_MODE_AUTO, _AUTO_SUB["LAND"])
-EMULATED_MODES = (MODE_OFFBOARD, MODE_LOITER, MODE_LAND)
+MODE_POSCTL = (_MAIN["POSCTL"], 0)
+MODE_ALTCTL = (_MAIN["ALTCTL"], 0)
+COMMANDED_MODES = (MODE_OFFBOARD, MODE_LOITER, MODE_LAND)
+"""The modes a ground station's DO_SET_MODE may select here."""
+HOLD_MODES = (MODE_LOITER, MODE_LAND, MODE_POSCTL, MODE_ALTCTL)
+"""The modes flown by the emulator's own position controller (the sticks centred)."""
+RC_MODES = {px4_mode_name(*m): m for m in (MODE_POSCTL, MODE_ALTCTL, MODE_LOITER, MODE_LAND)}
+"""Modes a pilot's RC switch may select (``inject("rc_mode:<name>")``)."""
+FAILSAFE_ACTIONS = {"land": MODE_LAND, "hold": MODE_LOITER}
+
+FAULTS = {
+    "rc_mode": "rc_mode:<MODE> (MODE: POSCTL, ALTCTL, AUTO.LOITER, AUTO.LAND): the pilot's RC "
+               "mode switch; OFFBOARD is left, setpoints are ignored, the vehicle holds where it "
+               "is (POSCTL, AUTO.LOITER: position; ALTCTL: altitude) or lands. Not undone by "
+               "clear: the ground station re-engages OFFBOARD when asked",
+    "heartbeat_loss": "heartbeat_loss:<seconds> (0 < s ≤ 600): the downlink dies for that long: "
+                      "nothing is sent (HEARTBEAT, telemetry, STATUSTEXT, COMMAND_ACK: lost), "
+                      "everything is still received and acted upon, so OFFBOARD flies on with "
+                      "the setpoints",
+    "refuse_offboard": "refuse_offboard[:<reason>]: the next DO_SET_MODE OFFBOARD is refused: "
+                       "STATUSTEXT 'Switching to Offboard is currently not available', the "
+                       "reason as a second STATUSTEXT, COMMAND_ACK TEMPORARILY_REJECTED",
+    "failsafe": "failsafe[:<action>] (action: land (default), hold): PX4's own failsafe: "
+                "STATUSTEXT 'Failsafe activated', mode AUTO.LAND or AUTO.LOITER, MAV_STATE "
+                "CRITICAL while armed",
+    "battery_low": "battery_low[:<percent>] (default 15): the battery is drawn down to that "
+                   "charge (SYS_STATUS battery_remaining) and PX4 warns 'Low battery level! "
+                   "Return advised'",
+    "long_text": "long_text:<text>: a STATUSTEXT (WARNING) with that text, in chunks if over 50 "
+                 "bytes (at most 126, as PX4)",
+    "clear": "clear: ends a downlink loss, drops a pending OFFBOARD refusal, gives the battery "
+             "its charge back and ends an injected failsafe (the mode stays: PX4 does not "
+             "return to OFFBOARD by itself)",
+}
+"""The faults :meth:`Px4Emulator.inject` knows: name → usage and effect."""
 
 FORCE_DISARM_MAGIC = 21196  # COMPONENT_ARM_DISARM param2: disarm even in flight (kill switch)
 _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -224,7 +288,8 @@ class Px4EmulatorStatus:
     armed: bool
     landed: bool
     failsafe: str
-    """"none", "hold" (offboard lost, holding) or "land" (failsafe landing)."""
+    """"none", "hold" (offboard lost or an injected failsafe, holding) or "land" (failsafe
+    landing)."""
     stream_resumed: bool
     """Setpoints arrived again after the failsafe started (the mode stays the failsafe's)."""
     offboard_signal: bool
@@ -241,10 +306,31 @@ class Px4EmulatorStatus:
     commands_received: int
     rejected_unsigned: int
     rejected_bad_signature: int
+    rejected_replayed: int
+    """Signed frames whose signature was right but whose timestamp was not after the last of
+    its stream (or over a minute behind ours for a new stream): replays."""
+    rejected_sources: dict[int, int]
+    """System id → frames refused for a missing, wrong or replayed signature."""
+    signing_streams: dict[tuple[int, int, int], int]
+    """(link id, system id, component id) → the newest signing timestamp accepted from it."""
+    setpoint_sources: dict[int, int]
+    """System id → setpoints taken (the ones flown in OFFBOARD, or ignored in another mode)."""
+    setpoints_ignored: int
+    """Setpoints received outside OFFBOARD (they keep the offboard signal; nothing flies them)."""
+    non_finite_setpoints: int
+    """Setpoints received with a non-finite q or thrust (refused)."""
+    downlink_lost: bool
+    """An injected heartbeat_loss is under way: nothing is sent."""
+    downlink_dropped: int
+    """STATUSTEXT chunks and COMMAND_ACKs lost to an injected downlink loss (the telemetry
+    streams pause)."""
+    faults: tuple[str, ...]
+    """What :meth:`Px4Emulator.inject` did, one line each, oldest first."""
     battery_voltage_V: float
     battery_current_A: float
+    battery_remaining_pct: float
     statustexts: tuple[str, ...]
-    """Every STATUSTEXT sent or queued, oldest first."""
+    """Every STATUSTEXT sent or queued, oldest first (also those a downlink loss dropped)."""
 
 
 @dataclass
@@ -259,6 +345,7 @@ class _Shared:
     landed: bool = True
     landed_since_t_s: float | None = None
     failsafe: str = "none"
+    failsafe_cause: str = ""  # "offboard loss" (escalates hold → land) or "injected"
     failsafe_t_s: float = 0.0
     failsafe_setpoints: int = 0
     setpoint: AttitudeSetpoint | None = None
@@ -267,12 +354,15 @@ class _Shared:
     setpoint_times: deque = field(default_factory=deque)
     setpoints_received: int = 0
     unsupported_setpoints: int = 0
+    setpoints_ignored: int = 0
+    non_finite_setpoints: int = 0
+    setpoint_sources: dict = field(default_factory=dict)
+    rejected_sources: dict = field(default_factory=dict)
     odometry_received: int = 0
     last_odometry: mav.MAVLink_odometry_message | None = None
     gcs_heartbeats: int = 0
     commands_received: int = 0
     rejected_unsigned: int = 0
-    rejected_bad_signature: int = 0
     # the controllers' targets as the physics thread leaves them (ENU/FLU, N); converted to
     # NED/FRD and normalized thrust only when ATTITUDE_TARGET is sent
     target_q_W_B: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
@@ -283,6 +373,12 @@ class _Shared:
     battery_current_A: float = 0.0
     texts_pending: deque = field(default_factory=deque)
     texts_sent: list = field(default_factory=list)
+    text_id: int = 0  # id of the last STATUSTEXT sent (chunks of one text share it)
+    downlink_dead_until: float = -math.inf  # wall clock
+    downlink_dropped: int = 0
+    refuse_offboard: str | None = None  # pending refusal of OFFBOARD ("": without a reason)
+    battery_used_before_fault_Ah: float | None = None
+    faults: list = field(default_factory=list)
 
 
 def _euler_zyx(q_wxyz: np.ndarray) -> tuple[float, float, float]:
@@ -323,6 +419,7 @@ class Px4Emulator:
         self._sh = _Shared()
         self._sh.battery_voltage_V = config.battery_cells * config.battery_cell_full_V
         self._conn: mavutil.mavfile | None = None
+        self._verdicts = None  # the signature checks' counts, with signing on
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._wake = threading.Event()
@@ -349,6 +446,7 @@ class Px4Emulator:
         if self._key is not None:
             self._conn.setup_signing(self._key, sign_outgoing=True, link_id=0,
                                      allow_unsigned_callback=accept_unsigned)
+            self._verdicts = install_signature_check(self._conn.mav)
         self._active = True
         for name, target in (("px4-emu-rx", self._receive), ("px4-emu-tx", self._telemetry)):
             thread = threading.Thread(target=self._guard, args=(target,), name=name, daemon=True)
@@ -404,6 +502,10 @@ class Px4Emulator:
     def status(self) -> Px4EmulatorStatus:
         """A snapshot of the emulator's state."""
         now = time.monotonic()
+        streams = {}
+        if self._verdicts is not None:
+            with self._io_lock:  # the receive thread updates them while it decodes
+                streams = dict(self._conn.mav.signing.stream_timestamps)
         with self._lock:
             sh = self._sh
             self._trim_setpoint_times(now)
@@ -426,11 +528,25 @@ class Px4Emulator:
                 gcs_heartbeats=sh.gcs_heartbeats,
                 commands_received=sh.commands_received,
                 rejected_unsigned=sh.rejected_unsigned,
-                rejected_bad_signature=sh.rejected_bad_signature,
+                rejected_bad_signature=0 if self._verdicts is None else self._verdicts.forged,
+                rejected_replayed=0 if self._verdicts is None else self._verdicts.replayed,
+                rejected_sources=dict(sh.rejected_sources),
+                signing_streams=streams,
+                setpoint_sources=dict(sh.setpoint_sources),
+                setpoints_ignored=sh.setpoints_ignored,
+                non_finite_setpoints=sh.non_finite_setpoints,
+                downlink_lost=now < sh.downlink_dead_until,
+                downlink_dropped=sh.downlink_dropped,
+                faults=tuple(sh.faults),
                 battery_voltage_V=sh.battery_voltage_V,
                 battery_current_A=sh.battery_current_A,
+                battery_remaining_pct=self._remaining_pct(sh),
                 statustexts=(*sh.texts_sent, *(text for _, text in sh.texts_pending)),
             )
+
+    def _remaining_pct(self, sh: _Shared) -> float:
+        """(lock held) Battery charge left, % (SYS_STATUS battery_remaining)."""
+        return 100.0 * max(0.0, 1.0 - sh.battery_used_Ah / self.config.battery_capacity_Ah)
 
     def _trim_setpoint_times(self, now: float) -> None:
         times = self._sh.setpoint_times
@@ -448,6 +564,94 @@ class Px4Emulator:
         """Queue a STATUSTEXT (caller holds the lock)."""
         self._sh.texts_pending.append((severity, text))
         self._wake.set()
+
+    # -- fault injection -------------------------------------------------------------------------
+
+    def inject(self, name: str, arg: str | None = None) -> str:
+        """Inject the fault ``name`` (one of :data:`FAULTS`; ``"name:arg"`` in one string works
+        too) now; returns a one-line description of what was done. Raises ValueError naming the
+        fault for an unknown name or a bad argument. Thread-safe; the effect shows in the next
+        control period and telemetry message."""
+        if arg is None and ":" in name:
+            name, arg = name.split(":", 1)
+        name = name.strip()
+        if name not in FAULTS:
+            raise ValueError(f"PX4 emulator fault {name!r} unknown; expected one of "
+                             f"{sorted(FAULTS)}")
+        arg = None if arg is None or not arg.strip() else arg.strip()
+        needs_arg = name in ("rc_mode", "heartbeat_loss", "long_text")
+        takes_arg = needs_arg or name in ("refuse_offboard", "failsafe", "battery_low")
+        if needs_arg and arg is None:
+            raise ValueError(f"PX4 emulator fault {name!r} needs an argument: {FAULTS[name]}")
+        if arg is not None and not takes_arg:
+            raise ValueError(f"PX4 emulator fault {name!r} takes no argument (got {arg!r})")
+        crit, warn = mav.MAV_SEVERITY_CRITICAL, mav.MAV_SEVERITY_WARNING
+        now = time.monotonic()
+        with self._lock:
+            sh = self._sh
+            if name == "rc_mode":
+                mode = RC_MODES.get(arg.upper())
+                if mode is None:
+                    raise ValueError(f"PX4 emulator fault 'rc_mode': mode {arg!r} not one of "
+                                     f"{sorted(RC_MODES)}")
+                was = px4_mode_name(*sh.mode)
+                self._set_mode(sh, mode)
+                done = f"rc_mode: the pilot switched {was} → {px4_mode_name(*mode)}"
+            elif name == "heartbeat_loss":
+                seconds = _number(name, arg, 0.0, 600.0)
+                sh.downlink_dead_until = now + seconds
+                done = f"heartbeat_loss: nothing sent for {seconds:g} s (still receiving)"
+            elif name == "refuse_offboard":
+                sh.refuse_offboard = arg or ""
+                done = "refuse_offboard: the next OFFBOARD request is refused" + (
+                    f" ({arg})" if arg else "")
+            elif name == "failsafe":
+                action = (arg or "land").lower()
+                mode = FAILSAFE_ACTIONS.get(action)
+                if mode is None:
+                    raise ValueError(f"PX4 emulator fault 'failsafe': action {arg!r} not one of "
+                                     f"{sorted(FAILSAFE_ACTIONS)}")
+                self._set_mode(sh, mode)
+                if sh.armed:
+                    sh.failsafe, sh.failsafe_cause = action, "injected"
+                    sh.failsafe_t_s, sh.failsafe_setpoints = self._twin.time_s, \
+                        sh.setpoints_received
+                self._text(crit, "Failsafe activated\t")
+                done = f"failsafe: PX4's failsafe engaged, {px4_mode_name(*mode)}"
+            elif name == "battery_low":
+                pct = _number(name, arg, 0.0, 100.0, allow_zero=True) if arg else 15.0
+                if sh.battery_used_before_fault_Ah is None:
+                    sh.battery_used_before_fault_Ah = sh.battery_used_Ah
+                sh.battery_used_Ah = (1.0 - pct / 100.0) * self.config.battery_capacity_Ah
+                self._text(warn, "Low battery level! Return advised")
+                done = f"battery_low: battery at {pct:g} %, PX4 warned"
+            elif name == "long_text":
+                self._text(warn, arg)
+                chunks = len(statustext_chunks(arg))
+                done = f"long_text: a STATUSTEXT of {len(arg.encode())} bytes in {chunks} chunks"
+            else:
+                done = "clear: " + (self._clear(sh, now) or "nothing to clear")
+            sh.faults.append(done)
+        self._wake.set()
+        return done
+
+    def _clear(self, sh: _Shared, now: float) -> str:
+        """(lock held) Undo the faults that last; what was undone, or ''."""
+        undone = []
+        if now < sh.downlink_dead_until:
+            undone.append("downlink back")
+        sh.downlink_dead_until = -math.inf
+        if sh.refuse_offboard is not None:
+            undone.append("OFFBOARD refusal dropped")
+        sh.refuse_offboard = None
+        if sh.battery_used_before_fault_Ah is not None:
+            sh.battery_used_Ah = sh.battery_used_before_fault_Ah
+            sh.battery_used_before_fault_Ah = None
+            undone.append("battery charge restored")
+        if sh.failsafe_cause == "injected" and sh.failsafe != "none":
+            sh.failsafe, sh.failsafe_cause = "none", ""
+            undone.append(f"failsafe ended (mode stays {px4_mode_name(*sh.mode)})")
+        return ", ".join(undone)
 
     # -- control loop (physics thread) -----------------------------------------------------------
 
@@ -486,11 +690,10 @@ class Px4Emulator:
             if mode == MODE_OFFBOARD and setpoint is not None:
                 q_sp = self._setpoint_attitude(setpoint)
                 thrust_N = self._thrust.force_N(setpoint.thrust)
-            elif mode in (MODE_LOITER, MODE_LAND) and not (landed and (
-                    mode == MODE_LAND or not taken_off)):
+            elif mode in HOLD_MODES and not (landed and (mode == MODE_LAND or not taken_off)):
                 q_sp, thrust_N = self._position.update(
                     state.p_W_B, state.v_W_B, self._hold_p_W, self._hold_yaw_rad,
-                    descend=mode == MODE_LAND)
+                    descend=mode == MODE_LAND, hold_horizontal=mode != MODE_ALTCTL)
                 thrust_N = min(thrust_N, self._thrust.max_force_N)
             else:  # on the ground in an AUTO mode: motors idle, attitude level
                 q_sp = np.array([math.cos(self._hold_yaw_rad / 2), 0.0, 0.0,
@@ -526,23 +729,24 @@ class Px4Emulator:
             return
         if sh.mode == MODE_OFFBOARD and now - sh.setpoint_wall > cfg.offboard_loss_timeout_s:
             self._set_mode(sh, MODE_LOITER)
-            sh.failsafe, sh.failsafe_t_s = "hold", t_s
+            sh.failsafe, sh.failsafe_cause, sh.failsafe_t_s = "hold", "offboard loss", t_s
             sh.failsafe_setpoints = sh.setpoints_received
             self._text(mav.MAV_SEVERITY_CRITICAL, "Failsafe enabled: no offboard")
-        elif sh.failsafe == "hold" and t_s - sh.failsafe_t_s >= cfg.failsafe_hold_s:
+        elif (sh.failsafe == "hold" and sh.failsafe_cause == "offboard loss"
+              and t_s - sh.failsafe_t_s >= cfg.failsafe_hold_s):
             self._set_mode(sh, MODE_LAND)
-            sh.failsafe = "land"
+            sh.failsafe, sh.failsafe_cause = "land", "offboard loss"
             self._text(mav.MAV_SEVERITY_CRITICAL, "Failsafe: landing at current position")
 
     def _disarm(self, sh: _Shared, text: str) -> None:
         sh.armed = False
-        sh.failsafe = "none"
+        sh.failsafe, sh.failsafe_cause = "none", ""
         self._text(mav.MAV_SEVERITY_INFO, text)
 
     def _set_mode(self, sh: _Shared, mode: tuple[int, int]) -> None:
         sh.mode = mode
         sh.mode_epoch += 1
-        sh.failsafe = "none"
+        sh.failsafe, sh.failsafe_cause = "none", ""
 
     def _update_battery(self, thrust_N: float, armed: bool, dt: float, q_sp_W_B: np.ndarray,
                         rate_sp_B: np.ndarray) -> None:
@@ -578,14 +782,15 @@ class Px4Emulator:
     def _handle(self, msg) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            if msg.reason == "Invalid signature":
-                signed = len(msg.data) > 2 and msg.data[0] == mav.PROTOCOL_MARKER_V2 and (
-                    msg.data[2] & mav.MAVLINK_IFLAG_SIGNED)
+            if msg.reason == "Invalid signature":  # forged and replayed: see status()
+                data = msg.data
+                v2 = len(data) > 5 and data[0] == mav.PROTOCOL_MARKER_V2
+                sender = data[5] if v2 else data[3] if len(data) > 3 else -1
                 with self._lock:
-                    if signed:
-                        self._sh.rejected_bad_signature += 1
-                    else:
+                    if not (v2 and data[2] & mav.MAVLINK_IFLAG_SIGNED):
                         self._sh.rejected_unsigned += 1
+                    sources = self._sh.rejected_sources
+                    sources[sender] = sources.get(sender, 0) + 1
             return
         if kind == "SET_ATTITUDE_TARGET":
             self._on_setpoint(msg)
@@ -610,6 +815,10 @@ class Px4Emulator:
         now = time.monotonic()
         with self._lock:
             sh = self._sh
+            if not all(math.isfinite(v) for v in (*msg.q, msg.thrust)):
+                sh.non_finite_setpoints += 1
+                sh.unsupported_setpoints += 1
+                return
             if msg.type_mask & ~_SUPPORTED_TYPE_MASK:
                 sh.unsupported_setpoints += 1
                 return
@@ -620,11 +829,8 @@ class Px4Emulator:
                 return
             if msg.type_mask & mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
                 thrust = 0.0 if sh.setpoint is None else sh.setpoint.thrust
-            elif math.isfinite(msg.thrust):
-                thrust = min(max(float(msg.thrust), 0.0), 1.0)
             else:
-                sh.unsupported_setpoints += 1
-                return
+                thrust = min(max(float(msg.thrust), 0.0), 1.0)
             if now - sh.setpoint_wall > 1.0 / self.config.offboard_min_rate_hz:
                 sh.stream_start_wall = now
             sh.setpoint = AttitudeSetpoint(tuple(float(v) for v in q), thrust, msg.type_mask)
@@ -632,6 +838,10 @@ class Px4Emulator:
             sh.setpoint_times.append(now)
             self._trim_setpoint_times(now)
             sh.setpoints_received += 1
+            sender = msg.get_srcSystem()
+            sh.setpoint_sources[sender] = sh.setpoint_sources.get(sender, 0) + 1
+            if sh.mode != MODE_OFFBOARD:
+                sh.setpoints_ignored += 1
 
     def _on_command(self, msg) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
@@ -663,14 +873,25 @@ class Px4Emulator:
                 text = (mav.MAV_SEVERITY_INFO, "Landing at current position")
         else:
             result, text = mav.MAV_RESULT_UNSUPPORTED, None
+        texts = [] if text is None else [text] if isinstance(text[0], int) else list(text)
         with self._io_lock:
-            if text is not None:
-                self._send_text(*text)
-            self._conn.mav.command_ack_send(command, result, target_system=msg.get_srcSystem(),
-                                            target_component=msg.get_srcComponent())
+            for severity, line in texts:
+                self._send_text(severity, line)
+            if self._downlink_up():
+                self._conn.mav.command_ack_send(command, result,
+                                                target_system=msg.get_srcSystem(),
+                                                target_component=msg.get_srcComponent())
+
+    def _downlink_up(self, messages: int = 1) -> bool:
+        """False (and ``messages`` counted as dropped) during an injected downlink loss."""
+        with self._lock:
+            if time.monotonic() < self._sh.downlink_dead_until:
+                self._sh.downlink_dropped += messages
+                return False
+        return True
 
     def _cmd_set_mode(self, base_mode: float, main_mode: float, sub_mode: float):
-        """(MAV_RESULT, STATUSTEXT or None) of DO_SET_MODE."""
+        """(MAV_RESULT, STATUSTEXT, a list of them, or None) of DO_SET_MODE."""
         crit = mav.MAV_SEVERITY_CRITICAL
         if self.config.deny_mode_change:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, (crit, "Mode change denied (test hook)")
@@ -678,11 +899,16 @@ class Px4Emulator:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, (crit, "Mode change denied: only PX4 "
                                                                "custom modes are emulated")
         mode = (int(main_mode), int(sub_mode) if int(main_mode) == PX4_MAIN_MODE_AUTO else 0)
-        if mode not in EMULATED_MODES:
+        if mode not in COMMANDED_MODES:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, (
                 crit, f"Mode {px4_mode_name(*mode)} not emulated")
         with self._lock:
             sh = self._sh
+            if mode == MODE_OFFBOARD and sh.refuse_offboard is not None:
+                reason, sh.refuse_offboard = sh.refuse_offboard, None
+                texts = [(crit, "Switching to Offboard is currently not available\t")]
+                return mav.MAV_RESULT_TEMPORARILY_REJECTED, texts + (
+                    [(crit, reason)] if reason else [])
             if mode == MODE_OFFBOARD and not self._offboard_signal(time.monotonic()):
                 return mav.MAV_RESULT_TEMPORARILY_REJECTED, (
                     crit, "Switching to Offboard denied: no offboard signal")
@@ -728,10 +954,17 @@ class Px4Emulator:
     # -- telemetry thread ----------------------------------------------------------------------
 
     def _send_text(self, severity: int, text: str) -> None:
-        """Send a STATUSTEXT now (caller holds the io lock) and log it."""
-        self._conn.mav.statustext_send(severity, text.encode()[:50])
+        """Send a STATUSTEXT now, in PX4's chunks (caller holds the io lock), and log it."""
+        chunks = statustext_chunks(text)
         with self._lock:
-            self._sh.texts_sent.append(text)
+            sh = self._sh
+            sh.texts_sent.append(text)
+            sh.text_id = sh.text_id % 0xFFFF + 1  # 1 … 65535: 0 means a single chunk
+            text_id = sh.text_id
+        if not self._downlink_up(len(chunks)):
+            return
+        for seq, chunk in enumerate(chunks):
+            self._conn.mav.statustext_send(severity, chunk, text_id, seq)
 
     def _telemetry(self) -> None:
         cfg = self.config
@@ -748,6 +981,11 @@ class Px4Emulator:
                 for severity, text in texts:
                     self._send_text(severity, text)
             now = time.monotonic()
+            with self._lock:
+                dead_until = self._sh.downlink_dead_until
+            if now < dead_until:  # streams resume at once when the downlink comes back
+                self._wake.wait(dead_until - now)
+                continue
             for i, (period, send) in enumerate(streams):
                 if now >= due[i]:
                     with self._io_lock:
@@ -763,7 +1001,10 @@ class Px4Emulator:
             sh = self._sh
             mode, armed, failsafe = sh.mode, sh.armed, sh.failsafe != "none"
         base_mode = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if mode != MODE_OFFBOARD:
+        if mode in (MODE_POSCTL, MODE_ALTCTL):  # PX4 get_mavlink_navigation_mode
+            base_mode |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | (
+                mav.MAV_MODE_FLAG_GUIDED_ENABLED if mode == MODE_POSCTL else 0)
+        elif mode != MODE_OFFBOARD:
             base_mode |= mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED
         if armed:
             base_mode |= mav.MAV_MODE_FLAG_SAFETY_ARMED
@@ -787,10 +1028,23 @@ class Px4Emulator:
                                             float(self._thrust.normalized(thrust_N)))
 
     def _send_sys_status(self) -> None:
-        cfg = self.config
         with self._lock:
             sh = self._sh
-            volts, amps, used = sh.battery_voltage_V, sh.battery_current_A, sh.battery_used_Ah
-        remaining = round(100.0 * max(0.0, 1.0 - used / cfg.battery_capacity_Ah))
+            volts, amps = sh.battery_voltage_V, sh.battery_current_A
+            remaining = round(self._remaining_pct(sh))
         self._conn.mav.sys_status_send(_SENSORS, _SENSORS, _SENSORS, 0, round(1e3 * volts),
                                        round(1e2 * amps), remaining, 0, 0, 0, 0, 0, 0)
+
+
+def _number(fault: str, arg: str, low: float, high: float, *, allow_zero: bool = False) -> float:
+    """``arg`` as a number in (low, high] ([low, high] with ``allow_zero``), or ValueError naming
+    the fault."""
+    try:
+        value = float(arg)
+    except ValueError:
+        value = math.nan
+    above_low = value >= low if allow_zero else value > low
+    if not (math.isfinite(value) and above_low and value <= high):
+        raise ValueError(f"PX4 emulator fault {fault!r}: {arg!r} is not a number in "
+                         f"{'[' if allow_zero else '('}{low:g}, {high:g}]")
+    return value

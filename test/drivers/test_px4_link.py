@@ -93,8 +93,8 @@ class FakeAutopilot:
     """
 
     def __init__(self, port: int, *, key: bytes | None = None, sign_acks: bool = True,
-                 heartbeat_hz: float = 10.0) -> None:
-        self.conn = loopback_udpout(port, 1, 1)
+                 heartbeat_hz: float = 10.0, system_id: int = 1, component_id: int = 1) -> None:
+        self.conn = loopback_udpout(port, system_id, component_id)
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True, link_id=2)
         self.sign_acks = sign_acks
@@ -103,7 +103,8 @@ class FakeAutopilot:
         self.armed = False
         self.responses: dict[int, Any] = {}
         self.apply_commands = True
-        self.refusal_text: str | None = None  # STATUSTEXT sent before a refusing ACK
+        self.refusal_text: str | None = None  # STATUSTEXT sent before a refusing ACK, in
+        self.text_id = 0  # 50-byte chunks with one id as PX4 sends a long one
         self.heartbeats = threading.Event()
         self.heartbeats.set()
         self._io = threading.Lock()
@@ -198,7 +199,10 @@ class FakeAutopilot:
     def _acknowledge(self, msg: Any, result: int) -> None:
         if result not in (ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS) and self.refusal_text:
             text = self.refusal_text.encode()
-            self.send(lambda mav: mav.statustext_send(mavlink.MAV_SEVERITY_CRITICAL, text))
+            self.text_id += 1
+            for seq in range(0, len(text), 50):
+                self.send(lambda mav, seq=seq: mav.statustext_send(
+                    mavlink.MAV_SEVERITY_CRITICAL, text[seq:seq + 50], self.text_id, seq // 50))
         with self._io:
             signing = self.conn.mav.signing.sign_outgoing
             self.conn.mav.signing.sign_outgoing = signing and self.sign_acks
@@ -464,7 +468,7 @@ def test_gcs_heartbeat_identity_and_rate(linked):
 
 def test_autopilot_discovery_ignores_non_autopilots_and_decodes_its_state(make_link, make_fake,
                                                                           udp_port):
-    link = make_link()
+    link = make_link(autopilot_system_id=0, autopilot_component_id=0)  # the first one heard
     camera = loopback_udpout(udp_port, 2, 154)
     try:
         for _ in range(3):  # a GCS-typed component without autopilot: not the vehicle

@@ -3,21 +3,14 @@ loopback, the MuJoCo plant behind the emulator, in real time. No ROS."""
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
-import socket
-import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from aerial_manip_ros.core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
 from aerial_manip_ros.core.trajectory import quintic
-from aerial_manip_ros.core.uav_control import UavControlConfig, UavPositionController
 from aerial_manip_ros.drivers.mavlink_util import mavutil
 from aerial_manip_ros.drivers.px4_link import (
     Px4CommandError,
@@ -25,91 +18,22 @@ from aerial_manip_ros.drivers.px4_link import (
     Px4LinkConfig,
     Px4LinkError,
 )
-from aerial_manip_ros.twin.plant import TwinPlant
-from aerial_manip_ros.twin.px4_emulator import Px4Emulator, Px4EmulatorConfig
-from aerial_manip_ros.twin.realtime import RealtimeTwin, hold_joints
+from aerial_manip_ros.faults.px4 import CoreFlight, Streamer, free_udp_port, px4_rig, wait_until
 
 # Real time on a shared 2-core machine: a reply can miss its window when the host stalls (up to
 # ~150 ms seen here); such a test is retried, never loosened.
 pytestmark = [pytest.mark.twin, pytest.mark.flaky(reruns=2)]
 
-ETA0 = np.array([0.0, 0.5, 1.0])
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@dataclass
-class Rig:
-    plant: TwinPlant
-    twin: RealtimeTwin
-    emulator: Px4Emulator
-    link: Px4Link
-    port: int
-
-
-@contextlib.contextmanager
-def rig(*, link_key: str | None = None, emulator_key: str | None = None,
-        on_link_change=None, **emulator_options) -> Iterator[Rig]:
-    """Twin (on the ground, arm held), PX4 emulator and link, started; stopped on exit."""
-    port = free_udp_port()
-    plant = TwinPlant()
-    plant.place(np.zeros(3), 0.0, ETA0, on_ground=True)
-    twin = RealtimeTwin(plant)
-    hold_joints(twin, ETA0, kp=8.0, kd=0.4)
-    emulator = Px4Emulator(Px4EmulatorConfig(url=f"udpout:127.0.0.1:{port}",
-                                             signing_key_file=emulator_key, **emulator_options),
-                           twin)
-    link = Px4Link(Px4LinkConfig(url=f"udpin:127.0.0.1:{port}", signing_key_file=link_key),
+def rig(*, link_key: str | None = None, emulator_key: str | None = None, on_link_change=None,
+        **emulator_options):
+    """Twin (on the ground, arm held), PX4 emulator and link, started; stopped on exit (the
+    fault campaign's harness, :func:`aerial_manip_ros.faults.px4.px4_rig`)."""
+    return px4_rig(link={"signing_key_file": link_key},
+                   emulator={"signing_key_file": emulator_key, **emulator_options},
                    on_link_change=on_link_change)
-    twin.start()
-    try:
-        link.start()
-        emulator.start()
-        link.wait_for_autopilot(5.0)
-        yield Rig(plant, twin, emulator, link, port)
-    finally:
-        link.stop()
-        emulator.stop()
-        twin.stop()
-
-
-class Streamer:
-    """Feeds the link a setpoint at 200 Hz from its own thread (as the controller node will)."""
-
-    def __init__(self, link: Px4Link, setpoint) -> None:
-        self.link, self.setpoint = link, setpoint  # setpoint() -> (quat_wxyz, thrust_N)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        next_t = time.monotonic()
-        while not self._stop.is_set():
-            self.link.set_attitude_setpoint(*self.setpoint())
-            next_t += 0.005
-            time.sleep(max(0.0, next_t - time.monotonic()))
-
-    def __enter__(self) -> Streamer:
-        self._thread.start()
-        wait_until(lambda: self.link.stream_started_s is not None, 2.0, "the setpoint stream")
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
-def wait_until(predicate, timeout_s: float, what: str) -> float:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        if predicate():
-            return time.monotonic() - t0
-        time.sleep(0.02)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def idle():
@@ -257,36 +181,19 @@ def mission(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @pytest.mark.slow
 def test_the_core_position_controller_hovers_and_tracks_through_the_link():
     # the paper's Section V gains (the rig's): k1 = k2 = 1, gamma_m = 0.1, gamma_Fq = 0.01
-    ctl = UavPositionController(UavControlConfig(gamma_m=0.1, gamma_Fq=(0.01, 0.01, 0.0)), 9.81)
-    sample = {"t": -1.0, "s": None}
-    errors: list[tuple[float, np.ndarray]] = []
     with rig() as r:
-        t_start = [None]
-
-        def setpoint():
-            now = time.monotonic()
-            if now - sample["t"] >= 1.0 / 120.0:  # MOCAP rate
-                sample["t"], sample["s"] = now, r.twin.snapshot()
-            s = sample["s"]
-            t = 0.0 if t_start[0] is None else now - t_start[0]
-            p_d, v_d, a_d = mission(t)
-            euler = R_to_euler_zxy(quat_to_R(s.quat_W_B_wxyz))
-            cmd = ctl.step(0.005, s.p_W_B, s.v_W_B, euler, p_d, v_d, a_d, 0.0)
-            if t_start[0] is not None:
-                errors.append((t, s.p_W_B - p_d))
-            return R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, cmd.yaw_d)), cmd.thrust_N
-
-        with Streamer(r.link, setpoint):
+        flight = CoreFlight(r.twin, mission)
+        with Streamer(r.link, flight.setpoint):
             r.link.start_offboard()
-            t_start[0] = time.monotonic()
+            flight.start_mission()
             time.sleep(12.0)
             assert r.emulator.status().mode == "OFFBOARD"
         r.twin.check()
-    t = np.array([e[0] for e in errors])
-    err = np.array([e[1] for e in errors])
+    t = np.array([e[0] for e in flight.errors])
+    err = np.array([e[1] for e in flight.errors])
     hover = (t > 4.0) & (t < 6.0)
     final = t > 11.0
     assert np.sqrt(np.mean(np.sum(err[t > 1.0] ** 2, axis=1))) < 0.10
     assert np.max(np.linalg.norm(err[hover], axis=1)) < 0.10
     assert np.max(np.linalg.norm(err[final], axis=1)) < 0.05
-    assert 3.1 <= ctl.m_hat <= 8.0
+    assert 3.1 <= flight.controller.m_hat <= 8.0
