@@ -1,4 +1,4 @@
-"""One full bus cycle (sync read of 126–135 + sync write of Goal Current, 3 servos) at 1 Mbps.
+"""One full bus cycle (sync read of 120–135 + sync write of Goal Current, 3 servos) at 1 Mbps.
 
 The real dynamixel_sdk against the twin's Protocol 2.0 emulator on a pseudo-terminal (which
 sleeps out the wire time of every packet and the servos' return delay, here 0), without the
@@ -28,9 +28,9 @@ SYNC_READ, FAST_SYNC_READ, SYNC_WRITE = 0x82, 0x8A, 0x83
 
 def cycle_bytes(fast: bool) -> int:
     """Bytes on the wire in one cycle: the read instruction, the replies, the write."""
-    block = (126).to_bytes(2, "little") + (10).to_bytes(2, "little")
+    block = (120).to_bytes(2, "little") + (16).to_bytes(2, "little")
     read = encode_packet(0xFE, FAST_SYNC_READ if fast else SYNC_READ, block + bytes(IDS))
-    data = bytes(10)
+    data = bytes(16)
     replies = (encode_fast_sync_read_status([(0, i, data) for i in IDS]) if fast
                else b"".join(encode_status(i, 0, data) for i in IDS))
     write = encode_packet(0xFE, SYNC_WRITE, (102).to_bytes(2, "little")

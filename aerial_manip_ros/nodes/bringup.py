@@ -83,7 +83,7 @@ class Monitor(Node):
         self._prefix = self.get_namespace().strip("/")
         # the UAV controller's services are under it: <ns>/uav_controller/arm, …
         self.clients_ = {name: self.create_client(Trigger, f"uav_controller/{name}")
-                         for name in ("arm", "start_mission", "land", "kill")}
+                         for name in ("arm", "start_mission", "land", "kill", "resume")}
         self.mocap_switch = self.create_client(SetBool, "twin/mocap_enabled")
 
     def stop_listening(self) -> None:
