@@ -38,10 +38,33 @@ Filter (all times are the samples' stamps, in s; arrival time plays no part):
 
 Rejections (a rejected sample never changes the state; :meth:`MocapFilter.update` never
 raises): malformed input, non-finite values, a zero quaternion, a stamp not after the last
-accepted one, a position innovation |p_meas − p_pred| > ``gate_m`` and an attitude innovation
-angle > ``gate_rad``. A sample more than ``max_dt_s`` after the last accepted one (or the first
-sample) (re-)initializes the filter instead, without gating: this is also how the filter recovers
-after rejecting a real jump for that long.
+accepted one, a frozen pose (below), a position innovation |p_meas − p_pred| > ``gate_m`` and an
+attitude innovation angle > ``gate_rad``.
+
+(Re-)initialization (the sample is taken as it is, without gating; velocity and body rate start
+at zero with the ``init_*_std`` σ, so the first estimate after a gap never carries a velocity
+differenced across it; :attr:`MocapUpdate.reinitialized` says why):
+
+* the first sample, and a sample more than ``max_dt_s`` after the last accepted one: a dropout
+  that long forgets the state. This is also how the filter recovers after rejecting a real,
+  sustained jump (the rigid body re-identified) for that long;
+* a new time base: stamps that keep going back (each after the one before, all before the last
+  accepted one, e.g. a MOCAP server restarted or its host's clock stepped back) are rejected
+  until they span more than ``max_dt_s`` of their own; that sample then initializes on them. A
+  stamp before the last accepted one is never fused: the filter would run backwards;
+* a clock that stepped back by less than ``max_dt_s`` and caught up: after two or more
+  consecutive backwards stamps, the first one after the last accepted re-initializes, because
+  the stamps of the overlap understate the time that passed (a velocity estimated across it
+  would be too large by the step over one frame). A single late frame (delivered out of order)
+  is only rejected;
+* the end of a frozen stream. A MOCAP that has lost its rigid body can keep sending its last
+  pose with new stamps (VRPN has no tracking-valid flag): poses bit-identical in position and
+  quaternion for longer than ``frozen_after_s`` (of their stamps) are rejected as frozen; the
+  first one that differs initializes again (the frozen samples fused before the threshold have
+  pulled the velocity towards zero). A real MOCAP has sensor noise in every digit of its
+  output, so two consecutive poses are never equal bit for bit; a noise-free source (a
+  simulation with its MOCAP noise at zero, a test publishing a fixed pose) is not a MOCAP and
+  needs ``frozen_after_s = 0`` (off).
 
 Covariances follow nav_msgs/Odometry ordering (x, y, z, rotation about x, y, z): the pose
 covariance is [p_W_B (W), attitude error about the axes of W]; the twist covariance is
@@ -66,10 +89,19 @@ REASON_NON_FINITE = "non-finite value"
 REASON_ZERO_QUATERNION = "zero quaternion"
 REASON_BACKWARDS = "stamp went backwards"
 REASON_DUPLICATE = "duplicate stamp"
+REASON_FROZEN = "frozen pose"
 REASON_POSITION_JUMP = "position jump"
 REASON_ATTITUDE_JUMP = "attitude jump"
 REJECT_REASONS = (REASON_MALFORMED, REASON_NON_FINITE, REASON_ZERO_QUATERNION, REASON_BACKWARDS,
-                  REASON_DUPLICATE, REASON_POSITION_JUMP, REASON_ATTITUDE_JUMP)
+                  REASON_DUPLICATE, REASON_FROZEN, REASON_POSITION_JUMP, REASON_ATTITUDE_JUMP)
+
+INIT_FIRST = "first sample"
+INIT_GAP = "gap longer than max_dt_s"
+INIT_TIME_BASE = "new time base"
+INIT_CLOCK_STEP = "stamps went back"
+INIT_UNFROZEN = "end of a frozen stream"
+INIT_REASONS = (INIT_FIRST, INIT_GAP, INIT_TIME_BASE, INIT_CLOCK_STEP, INIT_UNFROZEN)
+"""Why a sample (re-)initialized the filter (:attr:`MocapUpdate.reinitialized`)."""
 
 _MIN_QUAT_NORM = 1e-6
 _I2, _I3, _I6 = np.identity(2), np.identity(3), np.identity(6)
@@ -129,8 +161,12 @@ class MocapFilterConfig:
                             description="largest accepted attitude innovation angle")
     stale_after_s: float = param(0.1, units="s", positive=True,
                                  description="an estimate older than this is stale")
-    max_dt_s: float = param(0.5, units="s", positive=True,
-                            description="a longer gap re-initializes on the next sample")
+    max_dt_s: float = param(0.5, units="s", positive=True, description=(
+        "a longer gap re-initializes on the next sample; stamps going back for longer start a "
+        "new time base"))
+    frozen_after_s: float = param(0.25, units="s", min=0.0, description=(
+        "the same pose, bit for bit, with new stamps for longer than this is a frozen MOCAP: "
+        "rejected until it changes; 0: off (noise-free sources)"))
 
     def __post_init__(self) -> None:
         require(self.gate_m >= _GATE_SIGMAS * self.position_std_m, "gate_m", self.gate_m,
@@ -191,7 +227,7 @@ class MocapUpdate:
 
     accepted: bool
     reason: str | None  # one of REJECT_REASONS when rejected, else None
-    reinitialized: bool = False  # the sample (re-)initialized the filter (no gating)
+    reinitialized: str | None = None  # why the sample (re-)initialized (INIT_REASONS), else None
     innovation_m: float = math.nan  # |p_meas − p_pred| in m, when computed
     innovation_rad: float = math.nan  # attitude innovation angle in rad, when computed
 
@@ -231,6 +267,7 @@ class MocapFilter:
         self._q_att = config.angular_accel_noise_rad_s2_rtHz ** 2
         self.accepted = 0
         self.initializations = 0
+        self.initialized_by: Counter[str] = Counter()  # per INIT_REASONS
         self.rejected: Counter[str] = Counter()
         self.reset()
 
@@ -244,10 +281,28 @@ class MocapFilter:
         self._quat = np.array([1.0, 0.0, 0.0, 0.0])  # q_W_B
         self._omega_B = np.zeros(3)
         self._P_att = np.zeros((6, 6))  # (δθ_B, ω_B)
+        # consecutive backwards stamps, each after the one before: (first, newest, count)
+        self._back_run: tuple[float, float, int] | None = None
+        self._back_pending = False  # a run of ≥ 2 seen: the next forward sample re-initializes
+        # the newest forward pose as given (p, q), the stamps of its first and newest sample
+        self._run_pose: tuple[np.ndarray, np.ndarray] | None = None
+        self._run_first_s = self._run_last_s = math.nan
+        self._frozen = False  # a sample of the current run was rejected as frozen
 
     @property
     def initialized(self) -> bool:
         return self._stamp_s is not None
+
+    @property
+    def frozen(self) -> bool:
+        """The newest samples repeat one pose bit for bit for longer than ``frozen_after_s``."""
+        return self._frozen
+
+    @property
+    def frozen_for_s(self) -> float:
+        """How long (s, of the stamps) the frozen pose has been repeated; 0 when not
+        frozen."""
+        return self._run_last_s - self._run_first_s if self._frozen else 0.0
 
     @property
     def last_stamp_s(self) -> float | None:
@@ -255,8 +310,10 @@ class MocapFilter:
         return self._stamp_s
 
     def counters(self) -> dict[str, int]:
-        """Accepted, initializations and rejections per reason, for diagnostics."""
+        """Accepted, initializations (in all and per reason) and rejections per reason, for
+        diagnostics."""
         out = {"accepted": self.accepted, "initializations": self.initializations}
+        out.update({f"initialized: {r}": self.initialized_by[r] for r in INIT_REASONS})
         out.update({f"rejected: {r}": self.rejected[r] for r in REJECT_REASONS})
         return out
 
@@ -304,14 +361,25 @@ class MocapFilter:
         p_W, quat_W = self.transform.apply(p_in, q_in / norm)
         quat_W /= math.sqrt(float(quat_W @ quat_W))
 
-        if self._stamp_s is not None:
-            if stamp < self._stamp_s:
-                return self._reject(REASON_BACKWARDS)
+        if self._stamp_s is not None and stamp <= self._stamp_s:
             if stamp == self._stamp_s:
                 return self._reject(REASON_DUPLICATE)
-        if self._stamp_s is None or stamp - self._stamp_s > self.config.max_dt_s:
-            self._initialize(stamp, p_W, quat_W)
-            return MocapUpdate(True, None, reinitialized=True)
+            if not self._went_back(stamp):
+                return self._reject(REASON_BACKWARDS)
+            self._start_run(stamp, p_in, q_in)
+            return self._initialize(stamp, p_W, quat_W, INIT_TIME_BASE)
+        self._back_run = None
+        if self._repeated_for(stamp, p_in, q_in) > self.config.frozen_after_s > 0.0:
+            self._frozen = True
+            return self._reject(REASON_FROZEN)
+        if self._stamp_s is None:
+            return self._initialize(stamp, p_W, quat_W, INIT_FIRST)
+        if stamp - self._stamp_s > self.config.max_dt_s:
+            return self._initialize(stamp, p_W, quat_W, INIT_GAP)
+        if self._back_pending:
+            return self._initialize(stamp, p_W, quat_W, INIT_CLOCK_STEP)
+        if self._frozen:
+            return self._initialize(stamp, p_W, quat_W, INIT_UNFROZEN)
 
         dt = stamp - self._stamp_s
         x_pos, P_pos = self._predict_pos(dt)
@@ -350,7 +418,34 @@ class MocapFilter:
         self.accepted += 1
         return MocapUpdate(True, None, innovation_m=innov_m, innovation_rad=innov_rad)
 
-    def _initialize(self, stamp: float, p_W: np.ndarray, quat_W: np.ndarray) -> None:
+    def _went_back(self, stamp: float) -> bool:
+        """Track a backwards ``stamp`` in the run of consecutive ones; True once the run spans
+        more than ``max_dt_s`` (a new time base)."""
+        run = self._back_run
+        if run is not None and stamp > run[1]:
+            run = (run[0], stamp, run[2] + 1)
+        else:
+            run = (stamp, stamp, 1)
+        self._back_run = run
+        self._back_pending = self._back_pending or run[2] >= 2
+        return run[1] - run[0] > self.config.max_dt_s
+
+    def _start_run(self, stamp: float, p_in: np.ndarray, q_in: np.ndarray) -> None:
+        self._run_pose = (p_in.copy(), q_in.copy())
+        self._run_first_s = self._run_last_s = stamp
+
+    def _repeated_for(self, stamp: float, p_in: np.ndarray, q_in: np.ndarray) -> float:
+        """Track the pose of a forward sample; how long (s, of the stamps) it has been given
+        bit for bit (0 for a new pose)."""
+        run = self._run_pose
+        if run is None or not (np.array_equal(run[0], p_in) and np.array_equal(run[1], q_in)):
+            self._start_run(stamp, p_in, q_in)  # (a frozen flag is cleared by the
+            return 0.0  # initialization that the new pose causes)
+        self._run_last_s = stamp
+        return stamp - self._run_first_s
+
+    def _initialize(self, stamp: float, p_W: np.ndarray, quat_W: np.ndarray,
+                    why: str) -> MocapUpdate:
         cfg = self.config
         self._x_pos = np.vstack([p_W, np.zeros(3)])
         self._P_pos = np.diag([self._r_pos, cfg.init_speed_std_m_s ** 2])
@@ -358,8 +453,11 @@ class MocapFilter:
         self._omega_B = np.zeros(3)
         self._P_att = np.diag([self._r_att] * 3 + [cfg.init_rate_std_rad_s ** 2] * 3)
         self._stamp_s = stamp
+        self._back_run, self._back_pending, self._frozen = None, False, False
         self.accepted += 1
         self.initializations += 1
+        self.initialized_by[why] += 1
+        return MocapUpdate(True, None, reinitialized=why)
 
     # --- output -----------------------------------------------------------------------------
 

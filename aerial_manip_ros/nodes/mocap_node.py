@@ -5,9 +5,30 @@ it), maps it from the MOCAP frame to the world (ENU) and the body (FLU), filters
 message stamps (:class:`~aerial_manip_ros.core.mocap_filter.MocapFilter`: constant-velocity
 Kalman filter, gates, stamps that go backwards rejected) and publishes ``odom``
 (nav_msgs/Odometry, ``world`` → ``base_link``, twist in the body, the filter's covariance) once
-per accepted pose (both handled as CDR bytes, :mod:`.cdr`, never as Python messages). The
-stream is reported stale in ``diagnostics`` once the newest accepted pose is older than
-``filter.stale_after_s``.
+per accepted pose (both handled as CDR bytes, :mod:`.cdr`, never as Python messages), stamped
+with that pose: never a prediction, so odometry stops when the accepted poses stop and each
+consumer judges its age on its own clock (the UAV controller lands on ``odometry_timeout_s``).
+
+MOCAP faults (the ``odometry`` diagnostics status says which; see the filter for the rules):
+
+* a dropout: no odometry; ERROR ``stale: no MOCAP pose for X s`` once no pose has been
+  accepted for ``filter.stale_after_s`` (by this node's clock, at arrival). On return the
+  odometry resumes; after a gap longer than ``filter.max_dt_s`` the filter re-initializes, the
+  first odometry at rest with the init σ (never a velocity differenced across the gap);
+* a jump beyond the gate, a NaN, a zero quaternion, a late frame: rejected and counted, the
+  odometry goes on without it; WARN ``poses rejected in the last 2 s: <reason> ×n``;
+* a frozen stream (one pose repeated bit for bit with new stamps for longer than
+  ``filter.frozen_after_s``): rejected, so no odometry; ERROR ``MOCAP frozen: the same pose
+  for X s``; the first new pose re-initializes;
+* stamps going back: rejected, WARN (above); if they keep going back for longer than
+  ``filter.max_dt_s`` (a MOCAP server restarted) the filter takes them as a new time base and
+  the odometry resumes, stamped as the poses are: ERROR ``MOCAP stamps X s behind this clock``
+  while they disagree with this node's clock by more than ``filter.stale_after_s`` (so does
+  every consumer's age check: the fault is the clocks');
+* a frame rate off ``expected_rate_hz`` by more than 20 %: the odometry follows at the rate
+  the poses come (the filter runs on their stamps); WARN ``MOCAP at 60 Hz, expected 120 Hz``
+  (the rate is 1/median of the stamps' intervals: a lost frame or delivery jitter do not move
+  it).
 
 TF: with ``tf.broadcast`` (default true) the same estimate goes out as the transform
 ``world_frame_id`` → ``body_frame_id`` on ``/tf`` (tf2_msgs/TFMessage, the topic and QoS of
@@ -21,6 +42,9 @@ odometry is not affected.
 
 from __future__ import annotations
 
+import collections
+import math
+import statistics
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -29,7 +53,14 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..core.mocap_filter import REASON_MALFORMED, MocapEstimate, MocapFilter, MocapFilterConfig
+from ..core.mocap_filter import (
+    INIT_FIRST,
+    INIT_GAP,
+    REASON_MALFORMED,
+    MocapEstimate,
+    MocapFilter,
+    MocapFilterConfig,
+)
 from ..core.params import param, section
 from ..drivers.timing import ThrottledLog
 from .cdr import decode_pose_stamped, encode_odometry
@@ -58,6 +89,11 @@ TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 """tf2_ros's DynamicBroadcasterQoS (what every TF listener subscribes with)."""
 TF_MISSING = "tf2_msgs not installed: world → base_link not broadcast"
 
+REJECTIONS_WINDOW_S = 2.0
+"""Rejected poses are reported (WARN) for this long after they arrived."""
+RATE_TOLERANCE = 0.2
+"""A measured MOCAP rate off ``expected_rate_hz`` by more than this fraction is a WARN."""
+
 
 @dataclass(frozen=True)
 class TfConfig:
@@ -76,6 +112,9 @@ class MocapNodeConfig:
                                 description="header.frame_id of the odometry and the TF parent")
     body_frame_id: str = param(BASE_FRAME, read_only=True,
                                description="child_frame_id of the odometry and the TF child")
+    expected_rate_hz: float = param(120.0, units="Hz", min=0.0, max=10000.0, read_only=True,
+                                    description="the MOCAP frame rate: a measured rate off by "
+                                                "more than 20 % is a warning; 0: no check")
     filter: MocapFilterConfig = section(MocapFilterConfig)
     tf: TfConfig = section(TfConfig)
 
@@ -138,6 +177,26 @@ class TfBroadcaster:
         return True
 
 
+class StampRate:
+    """The MOCAP frame rate from its stamps: 1/median of the last ``n`` intervals between
+    consecutive accepted poses (Hz). Arrival times would move with the host's load; a lost
+    frame or a burst does not move a median."""
+
+    MIN_INTERVALS = 8
+
+    def __init__(self, n: int = 48) -> None:
+        self._dt_s: collections.deque[float] = collections.deque(maxlen=n)
+
+    def add(self, dt_s: float) -> None:
+        self._dt_s.append(dt_s)
+
+    def rate_hz(self) -> float:
+        """0 until :attr:`MIN_INTERVALS` intervals have been seen."""
+        if len(self._dt_s) < self.MIN_INTERVALS:
+            return 0.0
+        return 1.0 / statistics.median(self._dt_s)
+
+
 def _tf_message_type() -> type | None:
     """tf2_msgs/TFMessage, or None where tf2_msgs is not installed (the PyPI wheels)."""
     try:
@@ -158,8 +217,12 @@ class MocapNode(Node):
         self._pub = self.create_publisher(Odometry, "odom", SENSOR_PUB_QOS)
         self.create_subscription(PoseStamped, "mocap/pose", self._on_pose, SENSOR_QOS, raw=True)
         self._rate = RateMeter()
+        self._stamp_rate = StampRate()
         self._throttle = ThrottledLog(None, 1.0)
         self._last_reason = ""
+        self._rejections: collections.deque[tuple[float, str]] = collections.deque()
+        self._last_accepted_s = self._last_sample_s = -math.inf  # arrival, node clock (s)
+        self._was_frozen = False
         self.tf: TfBroadcaster | None = None
         self._tf_state = "off (tf.broadcast: false)"
         if cfg.tf.broadcast:
@@ -176,15 +239,27 @@ class MocapNode(Node):
         Diagnostics(self, self._diagnostics)
 
     def _on_pose(self, raw: bytes) -> None:
+        now = ros_now_s(self)
+        self._last_sample_s = now
         pose = decode_pose_stamped(raw)
         if pose is None:  # not the CDR of a PoseStamped: never reaches the filter
-            self._rejected(REASON_MALFORMED)
+            self._rejected(REASON_MALFORMED, now)
             return
+        previous_s = self.filter.last_stamp_s
         update = self.filter.update(pose.stamp_s, pose.p_M, pose.quat_M_wxyz)
+        self._log_frozen()
         if not update.accepted:
-            self._rejected(update.reason)
+            self._rejected(update.reason, now)
             return
         est = self.filter.estimate()
+        self._last_accepted_s = now
+        if update.reinitialized is None:
+            self._stamp_rate.add(est.stamp_s - previous_s)
+        elif update.reinitialized == INIT_GAP:
+            self.get_logger().info(f"MOCAP back after {est.stamp_s - previous_s:.2f} s: filter "
+                                   f"re-initialized")
+        elif update.reinitialized != INIT_FIRST:
+            self.get_logger().warning(f"filter re-initialized: {update.reinitialized}")
         _, _, twist_cov_B = est.twist_in_body()
         cfg = self.params.config
         self._pub.publish(encode_odometry(
@@ -195,23 +270,70 @@ class MocapNode(Node):
             self.tf.offer(est)
         self._rate.tick()
 
-    def _rejected(self, reason: str) -> None:
+    def _rejected(self, reason: str, now_s: float) -> None:
         self._last_reason = reason
+        self._rejections.append((now_s, reason))
+        self._recent_rejections(now_s)  # bounded, whether diagnostics run or not
         if self._throttle.may(reason):
             self.get_logger().warning(f"MOCAP pose rejected: {reason}")
 
+    def _log_frozen(self) -> None:
+        frozen = self.filter.frozen
+        if frozen != self._was_frozen:
+            self._was_frozen = frozen
+            if frozen:
+                self.get_logger().error(f"MOCAP frozen: the same pose for "
+                                        f"{self.filter.frozen_for_s:.2f} s: no odometry")
+            else:
+                self.get_logger().info("MOCAP no longer frozen")
+
+    def _recent_rejections(self, now_s: float) -> collections.Counter[str]:
+        while self._rejections and now_s - self._rejections[0][0] > REJECTIONS_WINDOW_S:
+            self._rejections.popleft()
+        return collections.Counter(reason for _, reason in self._rejections)
+
+    def _health(self, now_s: float, est: MocapEstimate) -> list[tuple[int, str]]:
+        """(level, text) of each fault of the stream now; empty while it streams."""
+        cfg = self.params.config
+        stale_after = cfg.filter.stale_after_s
+        faults = []
+        silent_s = now_s - self._last_accepted_s
+        if self.filter.frozen and now_s - self._last_sample_s <= stale_after:
+            faults.append((ERROR, f"MOCAP frozen: the same pose for "
+                                  f"{self.filter.frozen_for_s:.2f} s"))
+        elif silent_s > stale_after:
+            faults.append((ERROR, f"stale: no MOCAP pose for {silent_s:.2f} s"))
+        elif abs(est.age_s) > stale_after:
+            side = "behind" if est.age_s > 0 else "ahead of"
+            faults.append((ERROR, f"MOCAP stamps {abs(est.age_s):.2f} s {side} this clock"))
+        rejected = self._recent_rejections(now_s)
+        if rejected:
+            counts = ", ".join(f"{reason} ×{n}" for reason, n in rejected.most_common())
+            faults.append((WARN, f"poses rejected in the last {REJECTIONS_WINDOW_S:g} s: "
+                                 f"{counts}"))
+        rate = self._stamp_rate.rate_hz()
+        expected = cfg.expected_rate_hz
+        if expected > 0.0 and rate > 0.0 and silent_s <= stale_after and \
+                abs(rate - expected) > RATE_TOLERANCE * expected:
+            faults.append((WARN, f"MOCAP at {rate:.0f} Hz, expected {expected:.0f} Hz"))
+        return faults
+
     def _diagnostics(self):
-        est = self.filter.estimate(ros_now_s(self))
+        now = ros_now_s(self)
+        est = self.filter.estimate(now)
         counters = self.filter.counters()
         tf = status("tf", WARN if self._tf_state == TF_MISSING else OK, self._tf_state,
                     broadcasts=self.tf.sent if self.tf is not None else 0)
         if est is None:
             return [status("odometry", WARN, "no MOCAP pose yet", **counters), tf]
-        level = ERROR if est.stale else OK
-        message = f"stale: newest pose {est.age_s:.2f} s old" if est.stale else "streaming"
+        faults = sorted(self._health(now, est), key=lambda f: -f[0])
+        level = faults[0][0] if faults else OK
+        message = "; ".join(text for _, text in faults) or "streaming"
         return [status("odometry", level, message, rate_hz=self._rate.rate_hz(),
-                       age_s=float(est.age_s), last_rejection=self._last_reason or "none",
-                       **counters), tf]
+                       mocap_rate_hz=self._stamp_rate.rate_hz(),
+                       age_s=float(est.age_s), no_pose_for_s=float(now - self._last_accepted_s),
+                       frozen_for_s=self.filter.frozen_for_s,
+                       last_rejection=self._last_reason or "none", **counters), tf]
 
 
 def main(args=None) -> int:

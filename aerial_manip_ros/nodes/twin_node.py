@@ -10,6 +10,18 @@ OpenCR bus are, and the rig's nodes reach it through the same interfaces as the 
   publish it, stamped at the capture time, with configurable noise, latency and dropouts
   (random ones, and ``twin/mocap_enabled`` (std_srvs/SetBool) to cut the stream at will).
 
+Faults, one injection per set of the string parameter ``fault`` (what the fault campaign
+uses; the parameter then holds the last injection, a bad value is refused naming it)::
+
+    ros2 param set /twin fault "mocap.dropout:1.0"
+
+``<target>.<name>[:<arg>]``, target ``mocap`` (:class:`MocapFaults`: ``dropout:<s>``,
+``jump:<m>``, ``nan_quaternion``, ``freeze:<s>``, ``backwards:<s>``, ``half_rate:<s>``,
+``offset:<m>``, ``clear``), ``px4`` (``Px4Emulator.inject(name, arg)``) or ``bus``
+(``DxlBusEmulator.inject(name, arg)``); ``arg`` goes to the emulators as the text after the
+colon (None without one). Each injection is logged (INFO) and counted in the ``faults``
+diagnostics status; the active MOCAP faults are in the ``mocap`` status (WARN).
+
 For evaluation only it publishes the truth: ``twin/odom_truth`` (nav_msgs/Odometry of the base)
 and ``twin/ee_truth`` (geometry_msgs/PointStamped of the end-effector). Until a servo's torque
 goes on, the arm rests on a stand (a joint PD at its start angles), as on the bench.
@@ -18,6 +30,7 @@ goes on, the arm rests on a stand (a joint PD at its start angles), as on the be
 from __future__ import annotations
 
 import heapq
+import math
 import os
 import threading
 import time
@@ -27,9 +40,12 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import PointStamped, PoseStamped
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from std_srvs.srv import SetBool
 
+from ..core.errors import ConfigError
 from ..core.params import param, require, section
 from ..core.rotations import quat_multiply, quat_normalize
 from ..twin.dxl_emulator import DxlBusEmulator, DxlBusEmulatorConfig
@@ -128,11 +144,172 @@ def small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
     return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
 
 
+def mocap_measurement(p_W_B: np.ndarray, quat_W_B_wxyz: np.ndarray, cfg: MocapSimConfig,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """What the simulated MOCAP reports for the true pose: the position with white noise of σ
+    ``position_noise_m`` per axis (m), the attitude turned by a small rotation of σ
+    ``attitude_noise_rad`` per axis (in the body), as (p in m, q (w, x, y, z))."""
+    p = p_W_B + rng.normal(0.0, cfg.position_noise_m, 3)
+    dq = small_rotation_quat(rng.normal(0.0, cfg.attitude_noise_rad, 3))
+    return p, quat_normalize(quat_multiply(quat_W_B_wxyz, dq))
+
+
+# -- fault injection -------------------------------------------------------------------------
+
+FAULT_PARAMETER = "fault"
+FAULT_TARGETS = ("mocap", "px4", "bus")
+FAULT_SYNTAX = ("<target>.<name>[:<arg>], target one of mocap, px4, bus; e.g. "
+                "mocap.dropout:1.0, mocap.nan_quaternion, mocap.clear")
+
+
+@dataclass(frozen=True)
+class FaultRequest:
+    """One value of the ``fault`` parameter: ``<target>.<name>[:<arg>]``."""
+
+    target: str
+    name: str
+    arg: str | None  # the text after the colon, None without one
+
+    def __str__(self) -> str:
+        return f"{self.target}.{self.name}" + ("" if self.arg is None else f":{self.arg}")
+
+
+def parse_fault(value: str) -> FaultRequest:
+    """The request of a ``fault`` value; ValueError naming what is wrong with it."""
+    head, colon, arg = str(value).strip().partition(":")
+    target, dot, name = head.partition(".")
+    if not dot or not name or target not in FAULT_TARGETS:
+        raise ValueError(f"{value!r} is not {FAULT_SYNTAX}")
+    if colon and not arg.strip():
+        raise ValueError(f"{value!r}: nothing after the ':'")
+    return FaultRequest(target, name, arg.strip() if colon else None)
+
+
+MOCAP_FAULTS = {
+    "dropout": "no pose for <s> s",
+    "jump": "the next pose displaced by <m> m along x_W (one frame)",
+    "nan_quaternion": "the next pose with a NaN quaternion (one frame)",
+    "freeze": "the pose of the next capture repeated, bit for bit with new stamps, for <s> s",
+    "backwards": ("the stamps step back by <s> s and stay behind, as after a MOCAP server "
+                  "restart; clear steps them forward again"),
+    "half_rate": "every other pose dropped for <s> s (120 Hz becomes 60 Hz)",
+    "offset": ("every pose displaced by <m> m more along x_W from now on (a sustained jump: "
+               "the rigid body re-defined); clear ends it"),
+    "clear": "end every MOCAP fault",
+}
+"""The MOCAP faults of :class:`MocapFaults`: name → what it does."""
+_MOCAP_DURATIONS = ("dropout", "freeze", "backwards", "half_rate")
+_MOCAP_DISTANCES = ("jump", "offset")
+
+
+def _mocap_argument(name: str, arg: str | None) -> float:
+    """The number a MOCAP fault takes (s or m), 0 for those that take none."""
+    if name not in MOCAP_FAULTS:
+        raise ValueError(f"unknown MOCAP fault {name!r}: one of {', '.join(MOCAP_FAULTS)}")
+    if name not in _MOCAP_DURATIONS + _MOCAP_DISTANCES:
+        if arg is not None:
+            raise ValueError(f"mocap.{name} takes no argument (got {arg!r})")
+        return 0.0
+    what = "a duration in s > 0" if name in _MOCAP_DURATIONS else "a distance in m ≠ 0"
+    try:
+        value = float(arg) if arg is not None else math.nan
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value == 0.0 or (name in _MOCAP_DURATIONS and value < 0.0):
+        raise ValueError(f"mocap.{name} needs {what}, e.g. mocap.{name}:1.0 (got {arg!r})")
+    return value
+
+
+class MocapFaults:
+    """The MOCAP faults the twin plays (:data:`MOCAP_FAULTS`), applied to every captured pose
+    on its way out. Times are those of the captures' stamps (s, the twin's ROS clock);
+    thread-safe: injected from an executor thread, applied in the physics thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._reset()
+
+    def _reset(self) -> None:
+        self._until_s = dict.fromkeys(("dropout", "freeze", "half_rate"), -math.inf)
+        self._frozen: tuple[np.ndarray, np.ndarray] | None = None
+        self._half_count = 0
+        self._jump_m = 0.0  # pending for the next pose
+        self._nan_pending = False
+        self._stamp_back_s = 0.0
+        self._offset_m = 0.0
+
+    def inject(self, name: str, arg: str | None, now_s: float) -> str:
+        """Start fault ``name`` at ``now_s`` (s); what it does, in words. ValueError for an
+        unknown name or a bad argument (nothing changes then)."""
+        value = _mocap_argument(name, arg)
+        with self._lock:
+            if name == "clear":
+                self._reset()
+                return "every MOCAP fault ended"
+            if name in self._until_s:
+                self._until_s[name] = now_s + value
+                if name == "freeze":
+                    self._frozen = None  # the pose of the next capture
+                elif name == "half_rate":
+                    self._half_count = 0
+            elif name == "jump":
+                self._jump_m = value
+            elif name == "nan_quaternion":
+                self._nan_pending = True
+            elif name == "backwards":
+                self._stamp_back_s += value
+            else:  # offset
+                self._offset_m += value
+        return MOCAP_FAULTS[name].replace("<s>", f"{value:g}").replace("<m>", f"{value:g}")
+
+    def apply(self, stamp_s: float, p: np.ndarray, q_wxyz: np.ndarray
+              ) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """The pose the MOCAP sends for a capture at ``stamp_s`` (stamp in s, p in m, q (w, x,
+        y, z)), or None when it sends nothing."""
+        with self._lock:
+            if stamp_s < self._until_s["dropout"]:
+                return None
+            if stamp_s < self._until_s["half_rate"]:
+                self._half_count += 1
+                if self._half_count % 2 == 0:
+                    return None
+            if stamp_s < self._until_s["freeze"]:
+                if self._frozen is None:
+                    self._frozen = (p.copy(), q_wxyz.copy())
+                p, q_wxyz = self._frozen[0].copy(), self._frozen[1].copy()
+            else:
+                self._frozen = None
+            shift = self._offset_m + self._jump_m
+            if shift:
+                p = p + np.array([shift, 0.0, 0.0])
+            self._jump_m = 0.0
+            if self._nan_pending:
+                q_wxyz = np.full(4, math.nan)
+                self._nan_pending = False
+            return stamp_s - self._stamp_back_s, p, q_wxyz
+
+    def active(self, now_s: float) -> list[str]:
+        """The faults in force at ``now_s`` (s), in words, for diagnostics."""
+        with self._lock:
+            out = [f"{name} ({until - now_s:.1f} s left)"
+                   for name, until in self._until_s.items() if until > now_s]
+            if self._jump_m:
+                out.append(f"jump of {self._jump_m:g} m pending")
+            if self._nan_pending:
+                out.append("NaN quaternion pending")
+            if self._stamp_back_s:
+                out.append(f"stamps {self._stamp_back_s:g} s back")
+            if self._offset_m:
+                out.append(f"offset {self._offset_m:g} m")
+            return out
+
+
 class TwinNode(Node):
     def __init__(self, **node_options) -> None:
         """``node_options``: rclpy Node keyword arguments (namespace, …)."""
         super().__init__("twin", **node_options)
         self.params = ParamBinding(self, TwinNodeConfig, live=("mocap",))
+        self._declare_fault_parameter()
         self.params.check_undeclared()
         cfg: TwinNodeConfig = self.params.config
         self._rng = np.random.default_rng(cfg.mocap.seed)
@@ -160,6 +337,10 @@ class TwinNode(Node):
         self._stop = threading.Event()
         self._published = RateMeter()
         self._dropped = 0
+        self.mocap_faults = MocapFaults()
+        self._dropped_by_faults = 0
+        self._injections = 0
+        self._last_injection = ("", math.nan)  # (the request, when: ROS time in s)
 
         self.twin.start()
         self.px4.start()
@@ -190,10 +371,13 @@ class TwinNode(Node):
             self._dropped += 1
             return
         state = self.twin.snapshot()
-        p = state.p_W_B + self._rng.normal(0.0, cfg.position_noise_m, 3)
-        dq = small_rotation_quat(self._rng.normal(0.0, cfg.attitude_noise_rad, 3))
-        q = quat_normalize(quat_multiply(state.quat_W_B_wxyz, dq))
+        p, q = mocap_measurement(state.p_W_B, state.quat_W_B_wxyz, cfg, self._rng)
         stamp = ros_now_s(self)  # captured now: the physics thread is where the vehicle is
+        sent = self.mocap_faults.apply(stamp, p, q)
+        if sent is None:
+            self._dropped_by_faults += 1
+            return
+        stamp, p, q = sent
         msg = PoseStamped()
         msg.header.stamp = s_to_stamp(stamp)
         msg.header.frame_id = cfg.frame_id
@@ -249,6 +433,56 @@ class TwinNode(Node):
         response.message = f"MOCAP {'on' if request.data else 'off'}"
         self.get_logger().warning(response.message)
         return response
+
+    def _declare_fault_parameter(self) -> None:
+        """``fault``: an action, not a configuration, so not in :class:`TwinNodeConfig`; a
+        value at start-up is refused (a fault is injected into a running twin)."""
+        descriptor = ParameterDescriptor(
+            name=FAULT_PARAMETER, type=Parameter.Type.STRING.value, description=(
+                "set to inject one fault; holds the last injection (see twin_node)"),
+            additional_constraints=FAULT_SYNTAX)
+        value = self.declare_parameter(FAULT_PARAMETER, "", descriptor).value
+        if value:
+            raise ConfigError(FAULT_PARAMETER, value, "a fault is injected into a running twin "
+                                                      "(ros2 param set), not at start-up")
+        self.add_on_set_parameters_callback(self._on_set_fault)
+
+    def _on_set_fault(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name != FAULT_PARAMETER:
+                continue
+            if p.type_ != Parameter.Type.STRING:
+                return SetParametersResult(successful=False, reason=(
+                    f"{FAULT_PARAMETER}: expected STRING, got {p.type_.name}"))
+            try:
+                self.inject_fault(p.value)
+            except ValueError as err:
+                self.get_logger().warning(f"fault refused: {err}")
+                return SetParametersResult(successful=False, reason=f"{FAULT_PARAMETER}: {err}")
+        return SetParametersResult(successful=True)
+
+    def inject_fault(self, value: str) -> str:
+        """Inject the fault ``value`` (:data:`FAULT_SYNTAX`) now; what was done, in words.
+        ValueError naming what is wrong: the syntax, an unknown target or fault, a bad argument,
+        an emulator without ``inject`` or one that refused."""
+        request = parse_fault(value)
+        if request.target == "mocap":
+            done = self.mocap_faults.inject(request.name, request.arg, ros_now_s(self))
+        else:
+            emulator, what = ((self.px4, "PX4 emulator") if request.target == "px4"
+                              else (self.dxl, "bus emulator"))
+            inject = getattr(emulator, "inject", None)
+            if inject is None:
+                raise ValueError(f"{request}: the {what} has no inject() in this build")
+            try:
+                result = inject(request.name, request.arg)
+            except Exception as err:  # the emulator's refusal, whatever its type
+                raise ValueError(f"{request}: {err}") from None
+            done = str(result) if result else f"{what}: {request.name} injected"
+        self._injections += 1
+        self._last_injection = (str(request), ros_now_s(self))
+        self.get_logger().info(f"fault injected: {request}: {done}")
+        return done
 
     def _link_port(self, link: str) -> None:
         path = Path(link)
@@ -309,15 +543,23 @@ class TwinNode(Node):
         physics = status("physics", ERROR if failures else (WARN if self.twin.overruns else OK),
                          "; ".join(failures) or "running", sim_time_s=self.twin.time_s,
                          overruns=self.twin.overruns)
-        mocap = status("mocap", OK if self._mocap_enabled else WARN,
-                       "publishing" if self._mocap_enabled else "cut by twin/mocap_enabled",
-                       rate_hz=self._published.rate_hz(), dropped=self._dropped)
+        now = ros_now_s(self)
+        active = self.mocap_faults.active(now)
+        message = "publishing" if self._mocap_enabled else "cut by twin/mocap_enabled"
+        if active:
+            message += f"; faults: {', '.join(active)}"
+        mocap = status("mocap", OK if self._mocap_enabled and not active else WARN, message,
+                       rate_hz=self._published.rate_hz(), dropped=self._dropped,
+                       dropped_by_faults=self._dropped_by_faults)
+        last, when = self._last_injection
+        faults = status("faults", OK, f"last: {last} ({now - when:.1f} s ago)" if last
+                        else "none injected", injections=self._injections)
         px4_status = status("px4", OK, px4.mode, hardware_id=self.params.config.px4.url,
                             armed=px4.armed, failsafe=px4.failsafe,
                             setpoint_rate_hz=float(px4.setpoint_rate_hz),
                             setpoints_received=px4.setpoints_received,
                             odometry_received=px4.odometry_received)
-        return [physics, mocap, px4_status]
+        return [physics, mocap, px4_status, faults]
 
     def close(self) -> None:
         """Stop: after the grace of :meth:`serve_grace`, the MOCAP stream, the emulators and

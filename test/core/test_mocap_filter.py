@@ -9,9 +9,16 @@ import pytest
 
 from aerial_manip_ros.core.errors import ConfigError
 from aerial_manip_ros.core.mocap_filter import (
+    INIT_CLOCK_STEP,
+    INIT_FIRST,
+    INIT_GAP,
+    INIT_REASONS,
+    INIT_TIME_BASE,
+    INIT_UNFROZEN,
     REASON_ATTITUDE_JUMP,
     REASON_BACKWARDS,
     REASON_DUPLICATE,
+    REASON_FROZEN,
     REASON_MALFORMED,
     REASON_NON_FINITE,
     REASON_POSITION_JUMP,
@@ -333,16 +340,19 @@ def test_gap_longer_than_max_dt_reinitializes_even_far_away():
 
 def test_a_real_jump_is_rejected_until_max_dt_then_accepted():
     """If the body really moved (e.g. the MOCAP re-identified it), the filter recovers."""
+    rng = np.random.default_rng(15)
     cfg = _enu()
     f = MocapFilter(cfg)
     t = _warm(f)
-    jumped = np.array([0.0, 0.0, 0.6])
-    results = [f.update(t + k / RATE_HZ, jumped, IDENTITY) for k in range(1, 80)]
+    jumped = np.array([0.0, 0.0, 0.6])  # with the MOCAP's noise: a real pose, not a frozen one
+    results = [f.update(t + k / RATE_HZ, jumped + cfg.position_std_m * rng.normal(size=3),
+                        IDENTITY) for k in range(1, 80)]
+    assert {u.reason for u in results if not u.accepted} == {REASON_POSITION_JUMP}
     accepted = [k for k, u in enumerate(results, start=1) if u.accepted]
     assert accepted[0] == math.floor(cfg.max_dt_s * RATE_HZ) + 1  # first sample past max_dt_s
-    assert results[accepted[0] - 1].reinitialized
+    assert results[accepted[0] - 1].reinitialized == INIT_GAP
     assert all(u.accepted for u in results[accepted[0] - 1:])
-    np.testing.assert_allclose(f.estimate().p_W_B, jumped, atol=1e-9)
+    np.testing.assert_allclose(f.estimate().p_W_B, jumped, atol=4.0 * cfg.position_std_m)
 
 
 def test_counters_cover_every_reason():
@@ -353,8 +363,208 @@ def test_counters_cover_every_reason():
     assert c["accepted"] == 5 and c["initializations"] == 1
     assert c[f"rejected: {REASON_DUPLICATE}"] == 1
     assert {f"rejected: {r}" for r in REJECT_REASONS} <= set(c)
+    assert {f"initialized: {r}" for r in INIT_REASONS} <= set(c)
+    assert c[f"initialized: {INIT_FIRST}"] == 1
     f.reset()
     assert not f.initialized and f.counters()["accepted"] == 5
+
+
+# --- MOCAP faults: gaps, frozen streams, stamps going back --------------------------------
+
+V_BODY = np.array([0.5, 0.0, 0.0])  # m/s, along x_W
+
+
+def _assert_velocity(est: MocapEstimate, v: np.ndarray) -> None:
+    """The estimate's velocity within 4 of its reported σ of ``v``, per axis."""
+    std = np.sqrt(np.diag(est.twist_covariance)[:3])
+    assert np.all(np.abs(est.v_W_B - v) < 4.0 * std), (est.v_W_B, std)
+
+
+def _moving(f: MocapFilter, rng: np.random.Generator, t0: float, t1: float, *,
+            offset_s: float = 0.0, v: np.ndarray = V_BODY) -> list[tuple[float, object]]:
+    """Feed the samples of a body moving at ``v`` with the MOCAP's noise, captured at 120 Hz
+    from ``t0`` to ``t1`` (s) and stamped ``offset_s`` early; [(capture time, update)]."""
+    out = []
+    for k in range(round((t1 - t0) * RATE_HZ)):
+        t = t0 + k / RATE_HZ
+        z = v * t + f.config.position_std_m * rng.normal(size=3)
+        out.append((t, f.update(t - offset_s, z, IDENTITY)))
+    return out
+
+
+@pytest.mark.parametrize("gap_s", [0.2, 1.0, 5.0])
+def test_after_a_dropout_the_velocity_is_not_differenced_across_the_gap(gap_s):
+    """Shorter than max_dt_s: predicted across and fused; longer: re-initialized at rest with
+    the init σ; either way no velocity larger than the body's."""
+    rng = np.random.default_rng(20)
+    cfg = _enu()
+    f = MocapFilter(cfg)
+    _moving(f, rng, 0.0, 1.0)
+    after = _moving(f, rng, 1.0 + gap_s, 2.0 + gap_s)
+    (t_first, first), *_ = after
+    assert first.accepted
+    est = f.estimate()
+    if gap_s <= cfg.max_dt_s:
+        assert first.reinitialized is None
+    else:
+        assert first.reinitialized == INIT_GAP
+    f2 = MocapFilter(cfg)  # the first estimate after the gap, replayed
+    _moving(f2, np.random.default_rng(20), 0.0, 1.0)
+    assert f2.update(t_first, V_BODY * t_first, IDENTITY).accepted
+    first_est = f2.estimate()
+    if gap_s > cfg.max_dt_s:
+        np.testing.assert_array_equal(first_est.v_W_B, 0.0)
+        assert first_est.twist_covariance[0, 0] == cfg.init_speed_std_m_s ** 2
+    else:
+        _assert_velocity(first_est, V_BODY)
+    _assert_velocity(est, V_BODY)  # a second later: converged
+
+
+def test_a_frozen_pose_is_rejected_after_frozen_after_s_and_the_next_new_one_reinitializes():
+    rng = np.random.default_rng(21)
+    cfg = _enu()
+    f = MocapFilter(cfg)
+    _moving(f, rng, 0.0, 1.0)
+    p_frozen = V_BODY * 1.0 + 0.001 * rng.normal(size=3)
+    q_frozen = quat_exp(0.01 * rng.normal(size=3))
+    results = [(1.0 + k / RATE_HZ, f.update(1.0 + k / RATE_HZ, p_frozen, q_frozen))
+               for k in range(120)]  # 1 s of the same pose, new stamps
+    accepted = [t for t, u in results if u.accepted]
+    frozen = [t for t, u in results if u.reason == REASON_FROZEN]
+    assert len(accepted) + len(frozen) == len(results)
+    assert max(accepted) - 1.0 <= cfg.frozen_after_s < min(frozen) - 1.0
+    assert min(frozen) - 1.0 == pytest.approx(cfg.frozen_after_s, abs=1.0 / RATE_HZ)
+    assert f.frozen and f.frozen_for_s == pytest.approx(119 / RATE_HZ)
+    assert f.last_stamp_s == max(accepted)  # frozen samples never reach the state
+    assert f.rejected[REASON_FROZEN] == len(frozen)
+    # frozen past max_dt_s: still rejected, never taken as a re-initialization
+    assert f.update(2.5, p_frozen, q_frozen).reason == REASON_FROZEN
+    u = f.update(2.5 + 1.0 / RATE_HZ, V_BODY * 2.5, IDENTITY)  # the MOCAP found it again
+    assert u.reinitialized == INIT_GAP and not f.frozen and f.frozen_for_s == 0.0
+
+
+def test_the_end_of_a_short_freeze_reinitializes_rather_than_trusting_its_velocity():
+    rng = np.random.default_rng(22)
+    cfg = _enu()
+    f = MocapFilter(cfg)
+    _moving(f, rng, 0.0, 1.0)
+    p_frozen = V_BODY * 1.0
+    for k in range(int(0.35 * RATE_HZ)):  # frozen 0.35 s: past frozen_after_s, under max_dt_s
+        f.update(1.0 + k / RATE_HZ, p_frozen, IDENTITY)
+    assert f.frozen
+    u = f.update(1.35, V_BODY * 1.35, IDENTITY)
+    assert u.reinitialized == INIT_UNFROZEN and not f.frozen
+    np.testing.assert_array_equal(f.estimate().v_W_B, 0.0)
+    _moving(f, rng, 1.35 + 1.0 / RATE_HZ, 2.0)
+    _assert_velocity(f.estimate(), V_BODY)
+
+
+def test_frozen_needs_both_position_and_quaternion_repeated_and_zero_turns_it_off():
+    f, off = MocapFilter(_enu()), MocapFilter(_enu(frozen_after_s=0.0))
+    position_only = MocapFilter(_enu())
+    for k in range(120):
+        t = k / RATE_HZ
+        assert off.update(t, np.zeros(3), IDENTITY).accepted
+        assert position_only.update(t, np.zeros(3), quat_exp(np.array([0.0, 0.0, 1e-6 * k])))\
+            .accepted  # a turning body at a fixed point
+        assert f.update(t, np.array([1e-7 * k, 0.0, 0.0]), IDENTITY).accepted  # creeping
+    assert not (f.frozen or off.frozen or position_only.frozen)
+    assert off.rejected[REASON_FROZEN] == 0
+
+
+def test_a_single_late_frame_is_rejected_and_the_stream_goes_on_unchanged():
+    rng = np.random.default_rng(23)
+    f = MocapFilter(_enu())
+    _moving(f, rng, 0.0, 1.0)
+    before = f.estimate()
+    late = f.update(before.stamp_s - 2.0 / RATE_HZ, V_BODY * 0.98, IDENTITY)
+    assert late.reason == REASON_BACKWARDS
+    _same_estimate(f.estimate(), before)
+    after = _moving(f, rng, 1.0, 1.2)
+    assert all(u.accepted and u.reinitialized is None for _, u in after)
+    _assert_velocity(f.estimate(), V_BODY)
+
+
+@pytest.mark.parametrize("step_s", [0.05, 0.2, 0.4])
+def test_a_clock_step_back_under_max_dt_reinitializes_when_the_stamps_catch_up(step_s):
+    """Fused across the step, the overlap's stamps would give the body a speed of its own plus
+    its displacement over one frame (9.9 m/s for 0.4 s at 0.5 m/s, measured without this rule):
+    re-initialized instead, the velocity is never off by more than the body's own speed."""
+    rng = np.random.default_rng(24)
+    cfg = _enu()
+    f = MocapFilter(cfg)
+    _moving(f, rng, 0.0, 1.0)
+    last = f.last_stamp_s
+    after = _moving(f, rng, 1.0, 2.0, offset_s=step_s)
+    rejected = [t for t, u in after if not u.accepted]
+    assert {u.reason for _, u in after if not u.accepted} <= {REASON_BACKWARDS,
+                                                                REASON_DUPLICATE}
+    assert len(rejected) == pytest.approx(step_s * RATE_HZ, abs=1.5)
+    (t_first, first), = [(t, u) for t, u in after if u.accepted][:1]
+    assert first.reinitialized == INIT_CLOCK_STEP and t_first - step_s > last
+    errors = [np.linalg.norm(v - V_BODY) for v in _velocities_across_a_step(cfg, step_s)]
+    assert max(errors) <= np.linalg.norm(V_BODY) + 0.3
+    _assert_velocity(f.estimate(), V_BODY)
+
+
+def _velocities_across_a_step(cfg: MocapFilterConfig, step_s: float) -> list[np.ndarray]:
+    """v_W_B after each accepted sample of a body at V_BODY whose stamps step back by
+    ``step_s`` at 1 s."""
+    f = MocapFilter(cfg)
+    rng = np.random.default_rng(24)
+    _moving(f, rng, 0.0, 1.0)
+    out = []
+    for k in range(120):
+        t = 1.0 + k / RATE_HZ
+        z = V_BODY * t + cfg.position_std_m * rng.normal(size=3)
+        if f.update(t - step_s, z, IDENTITY).accepted:
+            out.append(f.estimate().v_W_B)
+    return out
+
+
+def test_stamps_that_stay_far_back_start_a_new_time_base_after_max_dt_s():
+    """A MOCAP server restarted: its stamps jump 100 s back and run on from there."""
+    rng = np.random.default_rng(25)
+    cfg = _enu()
+    f = MocapFilter(cfg)
+    _moving(f, rng, 0.0, 1.0)
+    after = _moving(f, rng, 1.0, 2.0, offset_s=100.0)
+    first = next(i for i, (_, u) in enumerate(after) if u.accepted)
+    assert all(u.reason == REASON_BACKWARDS for _, u in after[:first])
+    assert first == math.floor(cfg.max_dt_s * RATE_HZ) + 1  # the run spans > max_dt_s
+    assert after[first][1].reinitialized == INIT_TIME_BASE
+    assert all(u.accepted and u.reinitialized is None for _, u in after[first + 1:])
+    est = f.estimate()
+    assert est.stamp_s == pytest.approx(after[-1][0] - 100.0)
+    _assert_velocity(est, V_BODY)
+    assert f.initialized_by[INIT_TIME_BASE] == 1
+
+
+def test_old_stamps_out_of_order_never_make_a_time_base():
+    """Replayed old frames (not one clock running on) are rejected however long they come."""
+    rng = np.random.default_rng(26)
+    f = MocapFilter(_enu())
+    _moving(f, rng, 0.0, 1.0)
+    before = f.estimate()
+    for k in range(240):  # 2 s of old stamps, going back and forth
+        t = 0.5 - 0.3 * (k % 2) + 0.001 * k
+        assert f.update(t, V_BODY * t, IDENTITY).reason == REASON_BACKWARDS
+    _same_estimate(f.estimate(), before)
+    assert f.initialized_by[INIT_TIME_BASE] == 0
+
+
+def test_a_stamp_from_the_future_is_recovered_from_as_a_new_time_base():
+    """One glitched stamp far ahead is taken as a gap; the real stamps, now all behind it,
+    become the time base again after max_dt_s."""
+    rng = np.random.default_rng(27)
+    cfg = _enu()
+    f = MocapFilter(cfg)
+    _moving(f, rng, 0.0, 1.0)
+    assert f.update(1000.0, V_BODY, IDENTITY).reinitialized == INIT_GAP
+    after = _moving(f, rng, 1.0, 2.0)
+    assert after[math.floor(cfg.max_dt_s * RATE_HZ) + 1][1].reinitialized == INIT_TIME_BASE
+    assert f.estimate().stamp_s == pytest.approx(after[-1][0])
+    _assert_velocity(f.estimate(), V_BODY)
 
 
 # --- timing --------------------------------------------------------------------------------
@@ -512,6 +722,7 @@ def test_twist_in_body_rotates_velocity_and_its_covariance():
     ({"position_std_m": 0.0}, "mocap.position_std_m"),
     ({"stale_after_s": math.nan}, "mocap.stale_after_s"),
     ({"max_dt_s": "1"}, "mocap.max_dt_s"),
+    ({"frozen_after_s": -0.1}, "mocap.frozen_after_s"),
     ({"gate_m": 0.004}, "mocap.gate_m"),  # closer than 5 σ of position_std_m
     ({"attitude_std_rad": 0.2}, "mocap.gate_rad"),  # gate 0.5 rad < 5·0.2 rad
     ({"transform": {"frame": "y_up"}}, "mocap.transform.frame"),
