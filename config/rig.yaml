@@ -21,6 +21,8 @@
       angular_accel_noise_rad_s2_rtHz: 20.0
       gate_m: 0.2
       stale_after_s: 0.1
+      frozen_after_s: 0.1       # the same pose bit for bit this long: a frozen stream, stale
+    expected_rate_hz: 120.0     # Motive's frame rate: diagnostics WARN 20 % off it
 
 # NSB reference generator (eq. 10): the end-effector mission of Example 2 (take-off, C path)
 # with obstacle avoidance, into the UAV and arm references.

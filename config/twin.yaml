@@ -40,6 +40,8 @@
       angular_accel_noise_rad_s2_rtHz: 20.0
       gate_m: 0.2
       stale_after_s: 0.1
+      frozen_after_s: 0.25
+    expected_rate_hz: 120.0
 
 /**/reference:
   ros__parameters:

@@ -57,6 +57,8 @@ from .base import CaseContext, Outcome
 FLIGHT_TIMEOUT_S = 240.0
 """A flight case's process is killed after this long (a hung case is a failed case)."""
 
+CHILDREN_FILE = "children.pids"
+
 STOW_TOLERANCE_RAD = 0.15
 """At touchdown every joint within this of its stow angle counts as stowed."""
 
@@ -73,14 +75,20 @@ class Flight:
             files.append(path)
         init_process([])
         self.graph = Graph(files, workdir)
-        self.graph.start()
+        try:
+            self.graph.start()
+        finally:
+            self.record_children()
         self.monitor = FaultMonitor()
         stow = node_config(ReferenceNodeConfig, "reference", files).stow.joints_rad
         self.monitor.stow_rad = list(stow) if stow is not None else []
         self.spinner = SpinThread(self.monitor, name="fault_monitor")
         self.killed: set[str] = set()
         self.notes: list[str] = []
-        self.bag = start_recorder(self.graph, self.monitor)
+        try:
+            self.bag = start_recorder(self.graph, self.monitor)
+        finally:
+            self.record_children()
         self.monitor.wait_for(tuple(t for t, _ in Monitor.STREAMS), 60.0, self.graph)
         self.z_ground = self.monitor.z()
         arm_when_ready(self.graph, self.monitor, 0.05, 0.1)
@@ -164,7 +172,17 @@ class Flight:
     def restart(self, node: str) -> subprocess.Popen:
         """Start a killed node again, as its console script would."""
         self.killed.discard(node)
-        return self.graph.start_node(node)
+        try:
+            return self.graph.start_node(node)
+        finally:
+            self.record_children()
+
+    def record_children(self, extra: tuple[int, ...] = ()) -> None:
+        """Write the pids of the graph's processes to ``children.pids``: the caller's process
+        kills what is left of them if this one dies without its clean-up (see
+        :func:`in_subprocess`)."""
+        pids = [p.pid for p in self.graph.processes.values()] + list(extra)
+        (self.workdir / CHILDREN_FILE).write_text(" ".join(map(str, pids)))
 
     def freeze(self, node: str, seconds: float) -> None:
         """SIGSTOP a node for ``seconds`` (a hung process), then SIGCONT."""
@@ -328,6 +346,11 @@ def in_subprocess(function: Callable[..., Outcome], *args: Any, overrides: dict 
             except subprocess.TimeoutExpired:
                 return Outcome(f"the flight hung (killed after {FLIGHT_TIMEOUT_S:.0f} s)", False,
                                ["the flight did not end"])
+            finally:  # also on an interrupt: no node of the flight outlives it
+                left = kill_children(context.workdir / CHILDREN_FILE)
+        if left:
+            return Outcome(f"the flight left {len(left)} node processes running (killed)",
+                           False, [f"processes left: {left}"])
         if not result.exists():
             tail = (context.workdir / "case.log").read_text(errors="replace")[-1500:]
             return Outcome(f"the flight process ended with status {code} without an outcome: "
@@ -336,6 +359,27 @@ def in_subprocess(function: Callable[..., Outcome], *args: Any, overrides: dict 
         return Outcome(data["observed"], data["passed"], data["lost"], data["details"])
 
     return run
+
+
+def kill_children(pids_file: Path) -> list[int]:
+    """SIGKILL the processes listed in ``pids_file`` that still run this package's code; the
+    pids killed."""
+    if not pids_file.exists():
+        return []
+    killed = []
+    for pid in map(int, pids_file.read_text().split()):
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue  # gone
+        if b"aerial_manip_ros" not in cmdline:
+            continue  # the pid was reused
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            continue
+        killed.append(pid)
+    return killed
 
 
 def _main(workdir: str) -> int:

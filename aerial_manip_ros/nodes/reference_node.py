@@ -441,8 +441,12 @@ class ReferenceNode(Node):
             level = OK
             message = (f"mission at {now - self._mission_start_s:.1f} s" if started
                        else "holding")
+        degraded = self.nsb.degradations(self.params.entry_names(OBSTACLES))
+        if degraded and self._stow is None:
+            level, message = max(level, WARN), "; ".join(degraded)
         return [status("nsb", level, message, rate_hz=self._rate.rate_hz(),
-                       damping=float(self.nsb.last_damping), **ages)]
+                       damping=float(self.nsb.last_damping), degradations="; ".join(degraded),
+                       **ages)]
 
 
 def main(args=None) -> int:

@@ -712,7 +712,11 @@ class UavControllerNode(HardwareNode):
             level, message = max(level, WARN), f"{self.state.value}: {self._state_why}"
         else:
             message = self.state.value
+        degraded = self.controller.degradations()
+        if degraded and level == OK and self.state in STREAMING:
+            level, message = WARN, f"{message}: {'; '.join(degraded)}"
         controller = status("controller", level, message, lifecycle=lifecycle,
+                            degradations="; ".join(degraded),
                             state=self.state.value, odometry_age_s=float(age),
                             reference_age_s=float(now - self._ref.stamp_s) if self._ref
                             else math.inf,

@@ -194,7 +194,10 @@ def stream_state(probe: Node, p_W_B, quat_W_B, eta, rate_hz: float = 50.0) -> No
 
 # -- mocap -----------------------------------------------------------------------------------
 
-MOCAP_ENU = {"filter": {"transform": {"frame": "enu"}, "stale_after_s": 0.1}}
+# frozen_after_s 0: a fixed noise-free pose is not a MOCAP (a real one never repeats a pose bit
+# for bit), but these tests feed one
+MOCAP_ENU = {"filter": {"transform": {"frame": "enu"}, "stale_after_s": 0.1,
+                        "frozen_after_s": 0.0}}
 
 
 def test_mocap_odometry_follows_the_poses_with_the_velocity_of_their_stamps(ros, spin):
