@@ -71,6 +71,12 @@
       # for QGroundControl on the bench, and /dev/ttyACM0 here is the OpenCR. The ttyUSB number
       # follows the order of enumeration: a /dev/serial/by-id/... name of the adapter is safer.
       url: /dev/ttyUSB0:921600
+      # MAVLink 2 signing: 32 random bytes (head -c 32 /dev/urandom), owned by the ground
+      # station's user, mode 0600, in a 0700 directory (the signing timestamp is kept beside it,
+      # mavlink_signing.key.timestamp); the same key installed on PX4 once (SETUP_SIGNING).
+      signing_key_file: /etc/aerial_manip_ros/mavlink_signing.key
+      autopilot_system_id: 1    # PX4's MAV_SYS_ID: only this autopilot is obeyed
+      autopilot_component_id: 1
 
 # Arm loop (eqs. 23-25) on the XM430 bus at 100 Hz: one sync read + one sync write per cycle.
 /**/arm_controller:

@@ -8,7 +8,8 @@ SIGKILL to any process still running — to the twin last.
 
 A parameter file with a ``twin`` section brings the twin up first; such a graph is local, so the
 MAVLink port and the bus pseudo-terminal are moved to a free loopback port and a path in the run
-directory, and two twin graphs can run side by side.
+directory, and two twin graphs can run side by side; the link is signed with a fresh key of the
+run (``<out>/mavlink_signing.key``, mode 0600).
 """
 
 from __future__ import annotations
@@ -128,14 +129,20 @@ class Graph:
             self.run_files.append(self._local_wiring())
 
     def _local_wiring(self) -> Path:
-        """A parameter file that puts the twin's MAVLink and bus on private local endpoints."""
+        """A parameter file that puts the twin's MAVLink and bus on private local endpoints,
+        the link signed (MAVLink 2 signing, as on the rig) with a key of this run."""
         port = free_udp_port()
         pty = str(self.out.resolve() / "ttyDXL")
+        key = self.out.resolve() / "mavlink_signing.key"
+        key.unlink(missing_ok=True)
+        fd = os.open(key, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(os.urandom(32))
         wiring = {
-            "/**/twin": {"ros__parameters": {"dxl_port_link": pty,
-                                             "px4": {"url": f"udpout:127.0.0.1:{port}"}}},
+            "/**/twin": {"ros__parameters": {"dxl_port_link": pty, "px4": {
+                "url": f"udpout:127.0.0.1:{port}", "signing_key_file": str(key)}}},
             "/**/uav_controller": {"ros__parameters": {"link": {
-                "url": f"udpin:127.0.0.1:{port}"}}},
+                "url": f"udpin:127.0.0.1:{port}", "signing_key_file": str(key)}}},
             "/**/arm_controller": {"ros__parameters": {"bus": {"port": pty}}},
         }
         path = self.out / "local_wiring.yaml"
