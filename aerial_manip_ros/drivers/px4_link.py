@@ -86,11 +86,13 @@ from __future__ import annotations
 
 import collections
 import errno
+import fcntl
 import logging
 import math
 import os
 import queue
 import re
+import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -368,6 +370,21 @@ def _frame_source(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def _require_free_udp_port(url: str, device: str) -> None:
+    """Px4OpenError unless the port of ``udpin:<host>:<port>`` is free: pymavlink binds it with
+    SO_REUSEADDR, which lets a second ground station bind it too (and both stream setpoints);
+    a bind without it fails while another socket holds the port."""
+    _kind, host, port = device.split(":")
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host, int(port)))
+    except OSError as err:
+        raise Px4OpenError(url, f"in use by another process (another uav_controller?): "
+                                f"{err.strerror}") from None
+    finally:
+        probe.close()
+
+
 def _finite(values: Sequence[float]) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -490,6 +507,8 @@ class Px4Link:
         endpoint = parse_url(cfg.url)
         if endpoint.kind == "serial" and not os.path.exists(endpoint.device):
             raise Px4OpenError(cfg.url, "no such device")  # unplugged, or another name
+        if endpoint.kind == "udpin":
+            _require_free_udp_port(cfg.url, endpoint.device)
         try:
             if endpoint.kind == "serial":
                 # mavserial directly: mavlink_connection takes a device name with a ':' for UDP.
@@ -503,6 +522,13 @@ class Px4Link:
                                                   source_component=cfg.source_component)
         except Exception as err:
             raise Px4OpenError(cfg.url, f"cannot open: {err}") from err
+        if endpoint.kind == "serial":
+            try:  # one ground station per link: a second one would stream setpoints too
+                fcntl.flock(conn.port.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                conn.close()
+                raise Px4OpenError(cfg.url, "in use by another process (another "
+                                            "uav_controller?)") from None
         if getattr(conn, "udp_server", False) and hasattr(conn, "clients"):
             conn.recv = self._udp_recv  # pymavlink's mavudp.recv_msg calls self.recv()
         if conn.WIRE_PROTOCOL_VERSION != "2.0":

@@ -78,6 +78,7 @@ then the port is closed; each step is attempted whatever failed before.
 from __future__ import annotations
 
 import atexit
+import fcntl
 import inspect
 import logging
 import math
@@ -467,6 +468,13 @@ class Xm430Bus:
         if not opened:
             self._port = None
             raise Xm430BusError(f"dynamixel_sdk refuses {cfg.baud} bit/s on {cfg.port!r}")
+        try:  # one driver per bus: a second arm controller would write Goal Currents too
+            fcntl.flock(self._port.ser.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._port.closePort()
+            self._port = None
+            raise Xm430BusError(f"{cfg.port!r} is in use by another process (another "
+                                f"arm_controller?)") from None
         self._goal_writer = GroupSyncWrite(self._port, self._ph, GOAL_CURRENT.address,
                                            GOAL_CURRENT.size)
         self._sdk_fast = "fast_option" in inspect.signature(self._ph.syncReadTx).parameters
@@ -1566,6 +1574,8 @@ class Xm430BusRunner:
                         self._bus_state = bus.state()
                         self._changed.notify_all()
                     continue
+                with self._lock:  # the torque now on: never "cycling" with the old snapshot
+                    self._bus_state = bus.state()
                 self._set_phase(_CYCLING)
                 self._cycle_until_deactivated()
                 if self._stop.is_set():

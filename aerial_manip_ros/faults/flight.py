@@ -141,11 +141,24 @@ class Flight:
     def px4(self) -> dict[str, Any]:
         return self.diagnostic("twin: px4")
 
+    def fresh_px4(self, timeout_s: float = 5.0) -> dict[str, Any]:
+        """The PX4 emulator's next status (the twin reports at 1 Hz: the one at hand may be up
+        to a second old)."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            status = self.px4()
+            if status.get("received_s", 0.0) > t0:
+                return status
+            self.sleep(0.02)
+        raise RuntimeError(f"no status of the PX4 emulator within {timeout_s} s")
+
     def setpoints_received(self, seconds: float) -> int:
-        """Setpoints the PX4 emulator received over the next ``seconds``."""
-        before = int(self.px4().get("setpoints_received", 0))
+        """Setpoints the PX4 emulator received from the next status on, over at least
+        ``seconds`` (between two fresh statuses)."""
+        first = self.fresh_px4()
         self.sleep(seconds)
-        return int(self.px4().get("setpoints_received", 0)) - before
+        last = self.fresh_px4()
+        return int(last.get("setpoints_received", 0)) - int(first.get("setpoints_received", 0))
 
     # -- acting --------------------------------------------------------------------------------
 

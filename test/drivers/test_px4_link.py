@@ -45,6 +45,7 @@ from aerial_manip_ros.drivers.px4_link import (
     Px4Link,
     Px4LinkConfig,
     Px4LinkError,
+    Px4OpenError,
 )
 from aerial_manip_ros.drivers.timing import next_deadline
 
@@ -977,3 +978,13 @@ def test_context_manager_and_stop_is_idempotent():
         link.start()
     with pytest.raises(Px4LinkError, match="not running"):
         link.arm()
+
+
+def test_a_second_link_on_the_same_udp_port_is_refused(make_link, udp_port) -> None:
+    """pymavlink binds udpin with SO_REUSEADDR, which would let a second ground station bind
+    the port as well and stream its own setpoints: refused, naming the URL."""
+    first = make_link()
+    second = make_link(start=False)
+    with pytest.raises(Px4OpenError, match="in use by another process"):
+        second.start()
+    assert first.is_running

@@ -954,3 +954,13 @@ def test_runner_start_raises_the_start_up_error() -> None:
         assert not runner.running
     finally:
         fake.close()
+
+
+def test_a_second_driver_on_the_same_port_is_refused(fake: FakeServos) -> None:
+    """One driver per bus (flock on the port): a second arm controller started by mistake
+    must not write Goal Currents beside the first."""
+    with Xm430Bus(config(fake)) as first:
+        second = Xm430Bus(config(fake))
+        with pytest.raises(Xm430BusError, match="in use by another process"):
+            second.open()
+        assert first.is_open
