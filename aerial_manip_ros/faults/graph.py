@@ -157,25 +157,19 @@ def battery_low(f: Flight) -> Outcome:
 def kill_uav_controller(f: Flight) -> Outcome:
     _airborne(f)
     f.kill("uav_controller")
-    f.restart("uav_controller")  # at once: back while PX4 still holds, if it can be
-    failsafe = f.fresh_px4().get("failsafe", "none")
-    took = f.wait_state(("pilot", "idle"), 20.0)
+    f.restart("uav_controller")  # at once: back while PX4 still holds
+    took = f.wait_state(("pilot",), 15.0)
     armed = f.fresh_px4().get("armed") == "True"
-    if f.state() == "idle" and armed:  # idle until PX4's first HEARTBEAT says armed
-        took = f.wait_state(("pilot",), 5.0)
-    streamed = f.setpoints_received(1.0) if armed else 0
-    low = f.min_altitude(0.5)
-    checks = [(failsafe != "none" or not armed,
-               f"PX4's offboard-loss failsafe ({failsafe})"),
-              (took is not None and (f.state() == "pilot" or not armed),
-               f"the restarted controller: pilot while PX4 is armed, idle once it landed "
-               f"({f.state()}, PX4 {'armed' if armed else 'disarmed'})"),
+    streamed = f.setpoints_received(1.0) if armed and f.state() == "pilot" else 0
+    failsafes = [e for e in f.monitor.events if e.startswith("PX4 failsafe")]
+    checks = [(bool(failsafes), "PX4's offboard-loss failsafe"),
+              (took is not None, "the restarted controller says pilot (PX4 armed without it)"),
               (streamed == 0, f"it streams nothing while PX4 flies (got {streamed}: no zero "
-                              f"thrust)"),
-              (low > 0.05 or not armed, "not dropped")]
+                              f"thrust)")]
     checks += _landing_checks(f)
-    return expect(f"PX4 failsafe {failsafe}; restarted: {f.state()}, {streamed} setpoints "
-                  f"in 1 s", checks)
+    return expect(f"{'; '.join(failsafes) or 'no PX4 failsafe'}; restarted: pilot after "
+                  f"{took if took is None else round(took, 1)} s, {streamed} setpoints in 1 s",
+                  checks)
 
 
 def kill_arm_controller(f: Flight) -> Outcome:

@@ -225,7 +225,6 @@ class UavControllerNode(HardwareNode):
         self.create_service(Trigger, "~/kill", self._srv_kill)
         self._commands_spin = SpinThread(self._commands, name="uav_commands")
         Diagnostics(self, self._diagnostics)
-        self._publish_state()
 
     def _set_state(self, state: FlightState, why: str = "") -> None:
         """(lock held) The flight state, published and logged when it changes."""
@@ -250,6 +249,7 @@ class UavControllerNode(HardwareNode):
         with self._lock:
             self.link = link  # from now on: a stop signal meanwhile, and close() stops it
             self._set_state(FlightState.IDLE, "link opened")
+            self._publish_state()  # the first one: a node refused before this says nothing
         try:
             link.start()
         except Px4LinkError as err:
