@@ -64,7 +64,8 @@ from .bagio import STORAGES, BagError, BagWriter, typestore
 GRAPH_TOPICS = (
     "odom", "mocap/pose", "joint_states", "reference/uav", "reference/arm",
     "reference/ee_desired", "setpoint/attitude", "setpoint/thrust", "estimates",
-    "mission/start", "/diagnostics", "markers", "twin/odom_truth", "twin/ee_truth",
+    "mission/start", "flight_state", "/diagnostics", "markers", "twin/odom_truth",
+    "twin/ee_truth",
 )
 """The topics the nodes of the graph publish (relative: they follow a namespace; the
 diagnostics are on /diagnostics whatever the namespace)."""

@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    args.out = args.out.resolve()  # the cases change directories and build paths in it
     cases = select(all_cases(), args.only, args.fast)
     if not cases:
         print(f"aerial-manip-faults: no case matches {args.only}", file=sys.stderr)
