@@ -70,8 +70,11 @@
   ros__parameters:
     rate_hz: 200.0
     realtime_priority: 50       # SCHED_FIFO for the 200 Hz loop (a warning if not allowed)
-    # the rig's 0.1 s / 0.05 s, relaxed: this shared machine stalls processes for 100 ms and more
-    odometry_timeout_s: 0.3
+    # the rig's 0.3 s / 0.05 s, relaxed: this shared machine stalls processes for 100 ms and
+    # more, and a node that joins the graph mid-flight (a restart) stalls every publisher for up
+    # to ~350 ms (measured; see README): with 0.3 s, 1 of 3 restarts of the reference in flight
+    # ended in the odometry failsafe
+    odometry_timeout_s: 0.5
     arm_max_odometry_age_s: 0.15
     reference_timeout_s: 0.3
     # Section V (the paper's experiment, the same structure as this graph: PX4 closes the

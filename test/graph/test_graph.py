@@ -125,7 +125,7 @@ def test_bad_inputs_and_a_mocap_dropout_end_as_specified_with_the_graph_running(
         time.sleep(9.0)  # past the take-off
         assert px4_mode(monitor) == "OFFBOARD"
         monitor.set_mocap(False)
-        time.sleep(0.1)  # under the twin's odometry_timeout_s (0.3 s)
+        time.sleep(0.1)  # under the twin's odometry_timeout_s (0.5 s)
         monitor.set_mocap(True)
         time.sleep(1.5)
         assert px4_mode(monitor) == "OFFBOARD"
