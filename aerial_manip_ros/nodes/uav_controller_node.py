@@ -151,9 +151,9 @@ IN_FLIGHT = (FlightState.ARMED, FlightState.FLYING, FlightState.STOWING, FlightS
              FlightState.PILOT, FlightState.RESUMING)
 """Flight states in which the node must not stop (deactivate is refused)."""
 
-OURS = (FlightState.ARMED, FlightState.FLYING, FlightState.STOWING, FlightState.RESUMING)
-"""Flight states in which this node flies the vehicle: PX4 must be in OFFBOARD (once the
-hand-shake is over), or the pilot has it."""
+OFFBOARD_STATES = (FlightState.ARMED, FlightState.FLYING, FlightState.STOWING)
+"""Flight states in which this node flies the vehicle and PX4 must be in OFFBOARD (resuming:
+not yet)."""
 
 STREAMING = (FlightState.FLYING, FlightState.STOWING, FlightState.RESUMING)
 """Flight states whose setpoints come from the position loop."""
@@ -431,7 +431,7 @@ class UavControllerNode(HardwareNode):
         if not alive or self._arming:
             return
         state = self.state
-        if state in (FlightState.ARMED, FlightState.FLYING, FlightState.STOWING):
+        if state in OFFBOARD_STATES:
             if not armed:
                 self._set_state(FlightState.IDLE, "PX4 disarmed (not by this node)")
                 self._report(f"PX4 disarmed in state {state.value}", log=True)
