@@ -48,7 +48,7 @@ expect_file "$prefix/share/$pkg/package.xml"
 # The console scripts, where `ros2 run` and launch_ros look for them (setup.cfg: install_scripts).
 scripts=(aerial-manip-sim aerial-manip-bringup aerial-manip-record aerial-manip-play
          aerial-manip-report aerial-manip-evaluate aerial-manip-urdf mocap reference uav_controller
-         arm_controller twin)
+         arm_controller twin aerial-manip-faults aerial-manip-check-params)
 for script in "${scripts[@]}"; do
   expect_file "$prefix/lib/$pkg/$script"
   [[ ! -f $prefix/lib/$pkg/$script || -x $prefix/lib/$pkg/$script ]] \

@@ -327,6 +327,8 @@ def _heartbeat_loss(ctx: CaseContext) -> Outcome:
         lost_at = wait_for(lambda: not r.link.flight_mode()[2], DOWNLINK_LOSS_S + 1.0)
         received_mid = r.emulator.status().setpoints_received
         back_at = wait_for(lambda: r.link.flight_mode()[2], DOWNLINK_LOSS_S + 2.0)
+        # the callback runs after the state it reports has changed: give it its moment
+        wait_for(lambda: [a for _, a in events][-2:] == [False, True], 1.0)
         during = received_mid - received0
         detect = math.inf if lost_at is None else lost_at - last_heartbeat
         regain = math.inf if back_at is None else back_at - (t0 + DOWNLINK_LOSS_S)

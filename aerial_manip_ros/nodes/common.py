@@ -400,31 +400,6 @@ def init_rclpy(args: Sequence[str] | None = None) -> None:
     sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
 
 
-DUPLICATE_CHECK_S = 1.0
-"""How long a starting node looks for another node of its name (DDS discovery on this host
-takes a few hundred ms)."""
-
-
-def refuse_duplicate(node: Node, wait_s: float = DUPLICATE_CHECK_S) -> None:
-    """Raise NodeStartupError if another node of the same fully qualified name is in the graph
-    (ROS 2 allows it, with a warning at most; two UAV controllers would both stream setpoints to
-    PX4, two arm controllers would both write the bus). Waits ``wait_s`` for discovery, then
-    gives up looking — before the node opens any device."""
-    me = (node.get_name(), node.get_namespace())
-    deadline = time.monotonic() + wait_s
-    while True:
-        if not node.context.ok():  # the node finished its work in its constructor (a player)
-            return
-        count = sum(1 for entry in node.get_node_names_and_namespaces() if entry == me)
-        if count > 1:
-            raise NodeStartupError(f"a node named {node.get_fully_qualified_name()} is already "
-                                   f"running: two would command the same hardware; stop it "
-                                   f"or start this one with another name or namespace")
-        if time.monotonic() >= deadline or stop_requested():
-            return
-        time.sleep(0.05)
-
-
 def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Install the stop signals, init rclpy, build the node, spin until Ctrl-C/SIGTERM, close
     it, shut down.
@@ -471,8 +446,6 @@ def run_node(name: str, factory: Callable[[], Node], args: Sequence[str] | None 
             node = factory()
             forward_python_logging(node.get_logger())
             process: ProcessConfig = ParamBinding(node, ProcessConfig).config
-            if not stop_requested():
-                refuse_duplicate(node)
             if isinstance(node, HardwareNode) and node.autostart and not stop_requested():
                 _autostart_or_stop(name, node)
             if not stop_requested():

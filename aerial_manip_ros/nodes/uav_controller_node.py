@@ -249,7 +249,6 @@ class UavControllerNode(HardwareNode):
         with self._lock:
             self.link = link  # from now on: a stop signal meanwhile, and close() stops it
             self._set_state(FlightState.IDLE, "link opened")
-            self._publish_state()  # the first one: a node refused before this says nothing
         try:
             link.start()
         except Px4LinkError as err:
@@ -258,6 +257,7 @@ class UavControllerNode(HardwareNode):
             if isinstance(err, Px4OpenError):
                 raise TransitionRefused(f"link.url {err.url!r}: {err.detail}") from None
             raise TransitionRefused(f"link: {err}") from None
+        self._publish_state()  # the first one: a node that cannot open its link says nothing
 
     def activate_hardware(self) -> None:
         """The position loop running: setpoints streaming to PX4 (idle: level, zero

@@ -22,7 +22,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from aerial_manip_ros import entry
-from aerial_manip_ros.nodes.common import DUPLICATE_CHECK_S, SENSOR_QOS, SpinThread
+from aerial_manip_ros.nodes.common import SENSOR_QOS, SpinThread
 from aerial_manip_ros.twin.dxl_emulator import DxlBusEmulator, DxlBusEmulatorConfig
 from aerial_manip_ros.twin.plant import TwinPlant
 from aerial_manip_ros.twin.realtime import RealtimeTwin
@@ -216,9 +216,9 @@ def test_a_stop_during_the_wait_for_the_bus_port_says_what_the_start_up_was_doin
     port = tmp_path / "ttyACM0"
     proc = script("arm_controller", "--params-file", str(TWIN_YAML),
                   "-p", f"bus.port:={port}", "-p", "port_wait_s:=10.0")
-    # the imports (1.5-3 s on a loaded machine), then the look for a node of its name
-    # (DUPLICATE_CHECK_S), then the wait for the port (10 s): signalled in the wait
-    time.sleep(3.0 + DUPLICATE_CHECK_S)
+    # the imports (1.5-3 s on a loaded machine), then the wait for the port (10 s): signalled
+    # in the wait
+    time.sleep(3.0)
     assert proc.poll() is None, proc.communicate()[1]
     t0 = time.monotonic()
     stderr = signal_and_finish(proc, (signal.SIGINT,), timeout_s=8.0)
