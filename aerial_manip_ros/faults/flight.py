@@ -374,6 +374,23 @@ def in_subprocess(function: Callable[..., Outcome], *args: Any, overrides: dict 
     return run
 
 
+LOG_EXCERPT_LINES = 12
+"""Lines of each node's log a crashed flight reports (its warnings, errors and PX4's texts)."""
+
+
+def log_excerpt(logs: Path) -> dict[str, list[str]]:
+    """The last warnings, errors and PX4 status texts of each node's log in ``logs``: what a
+    crashed flight's report shows of why."""
+    excerpt = {}
+    for log in sorted(logs.glob("*.log")) if logs.is_dir() else ():
+        lines = [line.strip() for line in log.read_text(errors="replace").splitlines()
+                 if line.startswith(("[WARN", "[ERROR", "[FATAL")) or "PX4:" in line
+                 or "mission" in line or "Traceback" in line]
+        if lines:
+            excerpt[log.stem] = lines[-LOG_EXCERPT_LINES:]
+    return excerpt
+
+
 def kill_children(pids_file: Path) -> list[int]:
     """SIGKILL the processes listed in ``pids_file`` that still run this package's code; the
     pids killed."""
@@ -418,7 +435,9 @@ def _main(workdir: str) -> int:
             except Exception as stop_err:  # noqa: BLE001
                 lost = [f"the graph did not stop cleanly: {stop_err}"]
         outcome = Outcome(f"crashed: {type(err).__name__}: {str(err).splitlines()[0]}", False,
-                          lost, {"traceback": traceback.format_exc()})
+                          lost, {"traceback": traceback.format_exc(),
+                                 "states": [] if flight is None else flight.states_seen(),
+                                 "log_excerpt": log_excerpt(out / "logs")})
     (out / "outcome.json").write_text(json.dumps({
         "observed": outcome.observed, "passed": outcome.passed, "lost": outcome.lost,
         "details": outcome.details}, default=str, indent=2))

@@ -29,7 +29,8 @@ def _airborne(f: Flight, timeout_s: float = 25.0) -> None:
     while f.altitude() < AIRBORNE_M:
         if time.monotonic() - t0 > timeout_s:
             raise RuntimeError(f"not airborne within {timeout_s} s (altitude "
-                               f"{f.altitude():.2f} m, state {f.state()})")
+                               f"{f.altitude():.2f} m, states {'→'.join(f.states_seen())}, "
+                               f"reference: {f.diagnostic('reference: nsb').get('message')})")
         f.sleep(0.1)
     f.sleep(1.0)
 

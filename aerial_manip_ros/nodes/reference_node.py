@@ -179,6 +179,7 @@ class ReferenceNode(Node):
                                if cfg.ee_reference.source == "scenario" else None)
         self.mission: MissionTrajectory | None = None
         self._mission_start_s: float | None = None
+        self._start_requested_s: float | None = None  # a mission/start not yet begun
         self._lock = threading.Lock()
         # the newest messages, serialized as they came: decoded (and validated) only at the
         # tick that uses them (odometry comes at 120 Hz, the tick is at rate_hz)
@@ -246,19 +247,32 @@ class ReferenceNode(Node):
             self._ee_topic = ref
 
     def _on_start(self, msg: Header) -> None:
+        if self.mission_config is None:
+            self.get_logger().warning("mission/start ignored: ee_reference.source is topic")
+            return
         with self._lock:
-            if self.mission_config is None or self._mission_start_s is not None or \
-                    self._hold_W_E is None:
+            if self._mission_start_s is not None:
                 return
-            problems = start_clear_of_obstacles(
-                self._odom.p_W_B, self.params.config.nsb.subtasks.obstacle_avoidance.obstacles,
-                self.params.entry_names(OBSTACLES),
-                start_what="the UAV's position at the mission start")
-            if problems:
-                self.get_logger().error(f"mission refused: {problems[0]}")
-                return
-            self.mission = MissionTrajectory(self.mission_config, self._hold_W_E)
-            self._mission_start_s = stamp_to_s(msg.stamp)
+            # begun at once, or at the tick that first holds a pose (a start may come before
+            # it: the flight state that hands the arm back to the NSB and the start arrive on
+            # two topics, in either order)
+            self._start_requested_s = stamp_to_s(msg.stamp)
+            if self._hold_W_E is not None:
+                self._begin_mission()
+
+    def _begin_mission(self) -> None:
+        """(lock held) Start the requested mission from the held pose, unless the UAV is inside
+        an obstacle's safety distance."""
+        start_s, self._start_requested_s = self._start_requested_s, None
+        problems = start_clear_of_obstacles(
+            self._odom.p_W_B, self.params.config.nsb.subtasks.obstacle_avoidance.obstacles,
+            self.params.entry_names(OBSTACLES),
+            start_what="the UAV's position at the mission start")
+        if problems:
+            self.get_logger().error(f"mission refused: {problems[0]}")
+            return
+        self.mission = MissionTrajectory(self.mission_config, self._hold_W_E)
+        self._mission_start_s = start_s
         self.get_logger().info(f"mission started ({self.mission.duration_s:.1f} s)")
 
     def _on_flight_state(self, msg: String) -> None:
@@ -357,6 +371,8 @@ class ReferenceNode(Node):
             if self._hold_W_E is None:
                 self._hold_W_E = self.rig.fk(q)
                 self.nsb.reset(q)
+                if self._start_requested_s is not None:
+                    self._begin_mission()
             elif self._restart_nsb:
                 self.nsb.reset(q)
             self._restart_nsb = False

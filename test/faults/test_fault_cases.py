@@ -18,8 +18,10 @@ CASES = all_cases()
     for c in CASES])
 def test_fault_case(case, tmp_path):
     result = run_case(case, CaseContext(tmp_path, int(os.environ["ROS_DOMAIN_ID"])))
+    why = {k: result.outcome.details[k] for k in ("states", "log_excerpt")
+           if k in result.outcome.details}
     assert result.outcome.passed, f"{case.name}: expected {case.expected!r}; observed " \
-                                  f"{result.outcome.observed!r}"
+                                  f"{result.outcome.observed!r} {why or ''}"
     assert not result.outcome.lost, f"{case.name}: lost {result.outcome.lost}"
 
 

@@ -339,6 +339,26 @@ def test_reference_holds_the_current_state_then_the_mission_takes_off(ros, spin)
             f"EE reference z {point(ee[-1])[2]:.3f} m, held at {hold[2]:.3f} m"
 
 
+def test_reference_begins_a_start_that_came_before_its_first_pose(ros, spin):
+    """mission/start before the node holds a pose (no state yet): kept, and the mission begins
+    at the first tick that holds one, from the start's stamp (not dropped)."""
+    ros({"ee_reference": {"source": "scenario", "scenario_file": "scenarios/example2_oa.yaml"},
+         **OBSTACLES}, "reference")
+    with closing(ReferenceNode()) as node, closing(Node("probe")) as probe:
+        start_pub = probe.create_publisher(Header, "mission/start", LATCHED_QOS)
+        ee = record(probe, PointStamped, "reference/ee_desired")
+        nodes = [node, probe]
+        start = probe.get_clock().now()
+        start_pub.publish(Header(stamp=start.to_msg(), frame_id="world"))
+        assert spin(nodes, lambda: node._start_requested_s is not None, 3.0)
+        assert node.mission is None
+        stream_state(probe, P_B, yaw_quat(YAW), ETA0)
+        assert spin(nodes, lambda: node.mission is not None, 5.0), "the early start was dropped"
+        assert node._mission_start_s == pytest.approx(start.nanoseconds * 1e-9)
+        hold = node.rig.fk(q_of(P_B, YAW, ETA0))
+        assert spin(nodes, lambda: ee and point(ee[-1])[2] > hold[2] + 0.01, 6.0)
+
+
 def test_reference_stows_the_arm_for_landing_then_hands_it_back_to_the_nsb(ros, spin):
     """flight_state landing: the arm reference leaves the NSB along a rest-to-rest quintic to
     stow.joints_rad (also with the odometry gone), the UAV reference at rest where the UAV is;
