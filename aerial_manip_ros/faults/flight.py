@@ -20,6 +20,7 @@ import json
 import math
 import os
 import pickle
+import re
 import signal
 import subprocess
 import sys
@@ -75,6 +76,14 @@ class Flight:
             files.append(path)
         init_process([])
         self.graph = Graph(files, workdir)
+        self.spinner: SpinThread | None = None
+        try:
+            self._start(files)
+        except BaseException:  # a graph half up: stopped, rclpy shut down, then the error
+            self._abort()
+            raise
+
+    def _start(self, files: list[Path]) -> None:
         try:
             self.graph.start()
         finally:
@@ -97,6 +106,12 @@ class Flight:
             raise RuntimeError(f"start_mission refused: {answer.message}")
         self.t_start = time.monotonic()
         self.finished: dict[str, Any] | None = None
+
+    def _abort(self) -> None:
+        if self.spinner is not None:
+            self.spinner.stop()
+        self.graph.stop()
+        rclpy.try_shutdown()
 
     # -- watching ------------------------------------------------------------------------------
 
@@ -378,6 +393,9 @@ LOG_EXCERPT_LINES = 12
 """Lines of each node's log a crashed flight reports (its warnings, errors and PX4's texts)."""
 
 
+_EXCEPTION_LINE = re.compile(r"[A-Za-z_][\w.]*(Error|Exception|Interrupt): ")
+
+
 def log_excerpt(logs: Path) -> dict[str, list[str]]:
     """The last warnings, errors and PX4 status texts of each node's log in ``logs``: what a
     crashed flight's report shows of why."""
@@ -385,7 +403,7 @@ def log_excerpt(logs: Path) -> dict[str, list[str]]:
     for log in sorted(logs.glob("*.log")) if logs.is_dir() else ():
         lines = [line.strip() for line in log.read_text(errors="replace").splitlines()
                  if line.startswith(("[WARN", "[ERROR", "[FATAL")) or "PX4:" in line
-                 or "mission" in line or "Traceback" in line]
+                 or "mission" in line or "Traceback" in line or _EXCEPTION_LINE.match(line)]
         if lines:
             excerpt[log.stem] = lines[-LOG_EXCERPT_LINES:]
     return excerpt
