@@ -8,8 +8,10 @@ walks the same declarations, so documentation tables (and ROS parameter descript
 the one place where a parameter is declared.
 
 Supported field types: ``float``, ``int``, ``bool``, ``str``, ``tuple[float, ...]`` (a vector;
-``length`` fixes its size), a nested section, ``tuple[Section, ...]`` (a list of sections), and
-``X | None`` of any of these (YAML ``null`` or an absent key with default ``None``).
+``length`` fixes its size), a nested section, ``tuple[Section, ...]`` (a list of sections),
+``tuple[A | B | ..., ...]`` (a list of tagged sections: each of ``A``, ``B``, … declares a ``type``
+field whose default is its tag, and an entry's ``type`` key picks its section), and ``X | None``
+of any of these (YAML ``null`` or an absent key with default ``None``).
 """
 
 from __future__ import annotations
@@ -84,6 +86,34 @@ def _is_section(tp: Any) -> bool:
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
+def tagged_sections(tp: Any) -> dict[str, type]:
+    """The sections of a union of tagged sections by tag (the default of their ``type`` field);
+    empty when ``tp`` is not such a union."""
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) not in (typing.Union, types.UnionType) or \
+            not all(_is_section(a) for a in args):
+        return {}
+    tags = {}
+    for cls in args:
+        tag = {f.name: f.default for f in dataclasses.fields(cls)}.get("type")
+        if not isinstance(tag, str):
+            raise TypeError(f"{cls.__name__} needs a field 'type' whose default is its tag")
+        tags[tag] = cls
+    return tags
+
+
+def _load_tagged(key: str, value: Any, members: dict[str, type]) -> Any:
+    if not isinstance(value, Mapping):
+        raise ConfigError(key, value, f"expected a mapping with a type, one of {list(members)}")
+    if "type" not in value:
+        raise ConfigError(f"{key}.type", None,
+                          f"required key is missing; expected one of {list(members)}")
+    tag = value["type"]
+    if not isinstance(tag, str) or tag not in members:
+        raise ConfigError(f"{key}.type", tag, f"must be one of {list(members)}")
+    return load(members[tag], value, key)
+
+
 def _check_number(key: str, value: Any, spec: ParamSpec | None, integer: bool) -> float | int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(key, value, "expected an integer" if integer else "expected a number")
@@ -110,6 +140,9 @@ def _convert(key: str, value: Any, tp: Any, spec: ParamSpec | None) -> Any:
     tp = inner
     if _is_section(tp):
         return load(tp, value, key)
+    members = tagged_sections(tp)
+    if members:
+        return _load_tagged(key, value, members)
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(key, value, "expected true or false")
@@ -195,7 +228,8 @@ class ParamRow:
 
 def iter_params(cls: type, prefix: str = "") -> Iterator[ParamRow]:
     """Every declared parameter of ``cls``, with dotted names, in order; the fields of the
-    entries of a list of sections follow the list as ``name[].field``."""
+    entries of a list of sections follow the list as ``name[].field`` (``name[type=tag].field``
+    for each section of a list of tagged sections)."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         name = f"{prefix}.{f.name}" if prefix else f.name
@@ -208,14 +242,19 @@ def iter_params(cls: type, prefix: str = "") -> Iterator[ParamRow]:
             continue
         default = f.default  # dataclasses.MISSING for a required parameter
         yield ParamRow(name=name, type_name=_type_name(tp), default=default, spec=spec)
-        if typing.get_origin(tp) is tuple and _is_section(typing.get_args(tp)[0]):
-            yield from iter_params(typing.get_args(tp)[0], f"{name}[]")
+        if typing.get_origin(tp) is tuple:
+            elem = typing.get_args(tp)[0]
+            if _is_section(elem):
+                yield from iter_params(elem, f"{name}[]")
+            for tag, member in tagged_sections(elem).items():
+                yield from iter_params(member, f"{name}[type={tag}]")
 
 
 def _type_name(tp: Any) -> str:
     if typing.get_origin(tp) is tuple:
         (elem, *_rest) = typing.get_args(tp)
-        return f"list[{elem.__name__}]"
+        members = tagged_sections(elem)
+        return f"list[{' | '.join(members) if members else _type_name(elem)}]"
     return tp.__name__
 
 

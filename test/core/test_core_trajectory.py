@@ -70,20 +70,20 @@ def test_mission_velocity_is_the_derivative_of_position(name):
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_takeoff_and_holds_acceleration_is_the_derivative_of_velocity(name):
     traj = MissionTrajectory(CONFIGS[name], P_E0)
-    assert_derivatives(traj, 0.0, traj.c_start_s, 2)
-    assert_derivatives(traj, traj.c_end_s, traj.duration_s, 2)
+    assert_derivatives(traj, 0.0, traj.path_start_s, 2)
+    assert_derivatives(traj, traj.path_end_s, traj.duration_s, 2)
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_c_acceleration_is_the_derivative_of_velocity(name):
     traj = MissionTrajectory(CONFIGS[name], P_E0)
-    assert_derivatives(traj, traj.c_start_s, traj.c_end_s, 2)
+    assert_derivatives(traj, traj.path_start_s, traj.path_end_s, 2)
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_mission_is_continuous_in_p_v_a_at_the_junctions(name):
     traj = MissionTrajectory(CONFIGS[name], P_E0)
-    for t in (traj.takeoff_end_s, traj.c_start_s, traj.c_end_s):
+    for t in (traj.takeoff_end_s, traj.path_start_s, traj.path_end_s):
         before, after = traj.sample(t - 1e-9), traj.sample(t + 1e-9)
         for x, y in zip(before, after, strict=True):
             np.testing.assert_allclose(x, y, atol=1e-6)
@@ -98,7 +98,7 @@ def test_takeoff_starts_at_the_initial_ee_and_ends_at_the_start_of_the_c(name):
     c = cfg.c_path
     expected_start = np.array(c.center_m) + c.radius_m * np.array(
         [math.cos(c.start_angle_rad), math.sin(c.start_angle_rad), 0.0])
-    np.testing.assert_allclose(traj.c_start_m, expected_start, atol=1e-15)
+    np.testing.assert_allclose(traj.path_start_m, expected_start, atol=1e-15)
     np.testing.assert_allclose(traj.sample(0.0)[0], P_E0, atol=1e-15)
     np.testing.assert_allclose(traj.sample(-1.0)[0], P_E0, atol=1e-15)
     np.testing.assert_allclose(traj.sample(traj.takeoff_end_s)[0], expected_start, atol=1e-12)
@@ -115,7 +115,7 @@ def test_the_c_is_the_configured_horizontal_arc(name):
     traj = MissionTrajectory(cfg, P_E0)
     center = np.array(c.center_m)
     angles = []
-    for t in np.linspace(traj.c_start_s, traj.c_end_s, 101):
+    for t in np.linspace(traj.path_start_s, traj.path_end_s, 101):
         p, v, _ = traj.sample(t)
         assert p[2] == pytest.approx(center[2], abs=1e-15) and v[2] == 0.0
         assert np.linalg.norm(p[:2] - center[:2]) == pytest.approx(c.radius_m, abs=1e-12)
@@ -124,7 +124,7 @@ def test_the_c_is_the_configured_horizontal_arc(name):
     assert swept[0] == pytest.approx(math.remainder(c.start_angle_rad, 2 * math.pi), abs=1e-12)
     assert swept[-1] - swept[0] == pytest.approx(c.sweep_rad, abs=1e-9)
     assert np.all(np.sign(np.diff(swept)) == np.sign(c.sweep_rad))  # monotone, as configured
-    end = traj.sample(traj.c_end_s)[0]
+    end = traj.sample(traj.path_end_s)[0]
     np.testing.assert_allclose(traj.sample(traj.duration_s + 5.0)[0], end, atol=1e-15)
 
 
@@ -133,7 +133,7 @@ def test_mission_duration_is_the_sum_of_the_segments():
                                "c_path": {"duration_s": 12.0}, "final_hold_s": 3.0}, "mission")
     assert cfg.duration_s == pytest.approx(20.5)
     traj = MissionTrajectory(cfg, P_E0)
-    assert (traj.takeoff_end_s, traj.c_start_s, traj.c_end_s, traj.duration_s) == \
+    assert (traj.takeoff_end_s, traj.path_start_s, traj.path_end_s, traj.duration_s) == \
         pytest.approx((4.0, 5.5, 17.5, 20.5))
     assert MissionConfig().duration_s == pytest.approx(6.0 + 1.0 + 20.0 + 2.0)
 
