@@ -95,6 +95,13 @@ import numpy as np
 
 from ..core.errors import ConfigError
 from ..core.params import param, require, section
+from ..core.px4_control import (
+    Px4AttitudeController,
+    Px4AttitudeGains,
+    Px4PositionController,
+    Px4PositionGains,
+    yaw_of,
+)
 from ..core.rotations import (
     quat_enu_flu_to_ned_frd,
     quat_ned_frd_to_enu_flu,
@@ -119,13 +126,6 @@ from ..drivers.mavlink_util import (
 )
 from ..drivers.mavlink_util import mavlink as mav
 from .plant import PlantState, TwinPlant
-from .px4_control import (
-    Px4AttitudeController,
-    Px4AttitudeGains,
-    Px4PositionController,
-    Px4PositionGains,
-    yaw_of,
-)
 from .realtime import RealtimeTwin
 
 _AUTO_SUB = {name: sub for sub, name in PX4_AUTO_SUB_MODES.items()}

@@ -23,12 +23,12 @@ import pytest
 
 from aerial_manip_ros.core.errors import ConfigError
 from aerial_manip_ros.core.params import load
+from aerial_manip_ros.core.px4_control import Px4AttitudeController, Px4AttitudeGains
 from aerial_manip_ros.core.rotations import quat_to_R
 from aerial_manip_ros.core.thrust_model import ThrustModel, ThrustModelConfig
 from aerial_manip_ros.drivers.mavlink_util import mavlink as mav
 from aerial_manip_ros.drivers.mavlink_util import mavutil, px4_mode_encode, px4_mode_name
 from aerial_manip_ros.twin.plant import TwinPlant
-from aerial_manip_ros.twin.px4_control import Px4AttitudeController, Px4AttitudeGains
 from aerial_manip_ros.twin.px4_emulator import FORCE_DISARM_MAGIC, Px4Emulator, Px4EmulatorConfig
 from aerial_manip_ros.twin.realtime import RealtimeTwin, hold_joints
 
