@@ -12,9 +12,11 @@ Time zero is the mission start (``mission/start``); the flight ends with the las
 with thrust (the UAV controller stops sending at the landing), or ``end_s`` after the start.
 The measured positions are the twin's truth when the bag has it (``twin/odom_truth``,
 ``twin/ee_truth``), else, on the rig, the odometry and the end-effector of the rig model at
-(odometry, joint states). Rig geometry,
-obstacles and the mission come from the reference node's section of the parameter files
-(default ``config/twin.yaml``). Samples are taken at 50 Hz on the bag's receive times.
+(odometry, joint states). Messages are converted as the nodes convert them
+(:mod:`.streams`); one a node ignores (not finite, a joint missing) is skipped and counted
+(``ignored_messages``). Rig geometry, obstacles and the mission come from the reference node's
+section of the parameter files (default ``config/twin.yaml``). Samples are taken at 50 Hz on the
+bag's receive times.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import argparse
 import json
 import math
 import sys
+from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,14 +41,11 @@ from ..twin.log import CaseLog, ObstacleLog
 from ..twin.metrics import case_metrics
 from ..twin.progress import Progress
 from .bagio import BagError, bag_topics, read_bag
+from .streams import converters
 
 SAMPLE_HZ = 50.0
 REQUIRED = ("odom", "joint_states", "reference/uav", "reference/arm", "reference/ee_desired",
             "setpoint/thrust", "mission/start")
-
-
-def _stamp(msg: Any) -> float:
-    return msg.sec + 1e-9 * msg.nanosec
 
 
 @dataclass
@@ -54,31 +55,14 @@ class _Latest:
     values: dict[str, Any] = field(default_factory=dict)
 
 
-def _convert(short: str, msg: Any, names: tuple[str, ...]) -> Any:
-    if short in ("odom", "twin/odom_truth"):
-        p, q = msg.pose.pose.position, msg.pose.pose.orientation
-        return np.array([p.x, p.y, p.z]), np.array([q.w, q.x, q.y, q.z])
-    if short in ("twin/ee_truth", "reference/ee_desired"):
-        return np.array([msg.point.x, msg.point.y, msg.point.z])
-    if short == "reference/uav":
-        t = msg.points[0].transforms[0].translation
-        return np.array([t.x, t.y, t.z])
-    if short == "reference/arm":
-        order = [list(msg.joint_names).index(n) for n in names]
-        return np.array(msg.points[0].positions)[order]
-    if short == "joint_states":
-        order = [list(msg.name).index(n) for n in names]
-        effort = np.array(msg.effort)[order] if len(msg.effort) == len(msg.name) else \
-            np.zeros(len(names))
-        return np.array(msg.position)[order], effort
-    if short == "setpoint/thrust":
-        return float(msg.wrench.force.z)
-    if short == "estimates":
-        labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else []
-        return dict(zip(labels, map(float, msg.data), strict=False))
-    if short == "mission/start":
-        return _stamp(msg.stamp)
-    return None
+_PICK: dict[str, Callable[[Any], Any]] = {
+    # what a row takes of each topic's converted message (the rest: as converted)
+    "odom": lambda o: (o.p_W_B, o.quat_W_B_wxyz),
+    "twin/odom_truth": lambda o: (o.p_W_B, o.quat_W_B_wxyz),
+    "reference/uav": lambda r: r.p_W,
+    "reference/arm": lambda r: r.eta,
+    "joint_states": lambda j: (j[1], j[3]),  # η, effort
+}
 
 
 def flight_log(bag: str | Path, rig: RigModel, obstacles: list[ObstacleLog],
@@ -95,6 +79,8 @@ def flight_log(bag: str | Path, rig: RigModel, obstacles: list[ObstacleLog],
     total = sum(topics[t].count for t in full if t in topics)
     bar = Progress(total, "reading the bag") if progress else None
     latest = _Latest()
+    convert = converters(names)
+    ignored: Counter[str] = Counter()
     rows: list[dict[str, Any]] = []
     times: dict[str, list[float]] = {}
     start = None
@@ -104,10 +90,11 @@ def flight_log(bag: str | Path, rig: RigModel, obstacles: list[ObstacleLog],
         if bar is not None and i % 500 == 0:
             bar.update(i)
         short = full[m.topic]
-        try:
-            value = _convert(short, m.msg, names)
-        except (IndexError, ValueError) as err:  # an empty point, a joint missing
-            raise BagError(f"bag {bag}: {m.topic}: unusable message ({err})") from None
+        value = convert[short](m.msg)
+        if value is None:  # the node ignores it too (not finite, a joint missing)
+            ignored[short] += 1
+            continue
+        value = _PICK.get(short, lambda x: x)(value)
         latest.values[short] = value
         t = m.t_ns * 1e-9
         times.setdefault(short, []).append(t)
@@ -168,7 +155,8 @@ def flight_log(bag: str | Path, rig: RigModel, obstacles: list[ObstacleLog],
             "rates_hz": {k: rate(k) for k in ("odom", "joint_states", "reference/uav",
                                               "setpoint/thrust")},
             "longest_gap_s": {k: longest_gap(k) for k in ("odom", "joint_states",
-                                                          "reference/uav")}}
+                                                          "reference/uav")},
+            "ignored_messages": dict(ignored)}
     return log, info
 
 

@@ -10,6 +10,13 @@ step from a value inside the box, that projection is exactly the clip of the unp
 Clipping the estimate itself (no hidden integrator behind it) is what keeps an estimate held at
 its bound from winding up: the first step whose rate points back inside leaves the bound.
 :func:`bound_message` says so for the diagnostics while an estimate sits on a bound.
+
+The estimates are a controller's state: each controller gives them as a frozen dataclass
+(``state()``) whose arrays are read-only copies (:func:`frozen_copy`), and ``with_state(state)``
+returns a new controller with that state (the original is unchanged), as python-control keeps a
+system's state vector apart from the system. A controller's ``adaptation`` parameter set false
+freezes every estimate at its value (its initial one, from the start): the ablation of the
+adaptive laws, the control law otherwise the same.
 """
 
 from __future__ import annotations
@@ -23,6 +30,13 @@ def projected_step(value: np.ndarray | float, rate: np.ndarray | float, dt_s: fl
     if isinstance(value, float):
         return min(max(value + dt_s * rate, lower), upper)
     return np.minimum(np.maximum(value + dt_s * rate, lower), upper)
+
+
+def frozen_copy(value: np.ndarray) -> np.ndarray:
+    """A read-only float copy of ``value``: an array a frozen state dataclass can hold."""
+    out = np.array(value, dtype=float)
+    out.flags.writeable = False
+    return out
 
 
 def bound_message(label: str, value: float, lower: float, upper: float, units: str) -> str | None:

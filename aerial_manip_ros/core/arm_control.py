@@ -9,19 +9,23 @@ give eq. (38) for a symmetric positive-definite I_η. Projection keeps each diag
 Î_η within ``inertia_diag_bounds_kgm2`` and each off-diagonal entry within ±``offdiag_bound``
 times the smaller diagonal bound, with (n − 1)·``offdiag_bound`` < 1 enforced (so Î_η stays
 strictly diagonally dominant, hence invertible), and each
-N̂ within ±``N_bound_rad_s2``. Torques are clamped to ±``torque_limit_Nm`` (the servos' stall).
+N̂ within ±``N_bound_rad_s2``. With ``adaptation`` false Î_η and N̂ stay at their values
+(Î_η(0), 0 from the start: the ablation). The estimates are the loop's state
+(:class:`ArmControlState`, :meth:`ArmController.state`, :meth:`ArmController.with_state`).
+Torques are clamped to ±``torque_limit_Nm`` (the servos' stall).
 :meth:`ArmController.degradations` names, for the diagnostics, a clamped torque and an estimate
 held at its projection bound.
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from .adaptive import bound_message, projected_step
+from .adaptive import bound_message, frozen_copy, projected_step
 from .errors import ConfigError
 from .params import param, require, require_bounds
 
@@ -46,6 +50,9 @@ class ArmControlConfig:
                                              "diagonal bound")
     N_bound_rad_s2: float = param(200.0, units="rad/s²", min=0.0, description="|N̂| bound")
     torque_limit_Nm: float = param(3.0, units="N·m", positive=True, description="joint clamp")
+    adaptation: bool = param(True, description=(
+        "run the adaptive laws (eqs. 23, 25); false: Î_η and N̂ frozen at their values (Î_η(0), "
+        "0 from the start), the ablation"))
 
     def __post_init__(self) -> None:
         n = len(self.k9)
@@ -59,8 +66,16 @@ class ArmControlConfig:
                        "I_eta_hat0_kgm2", self.I_eta_hat0_kgm2)
 
 
+@dataclass(frozen=True, eq=False)
+class ArmControlState:
+    """The state of the arm loop: its estimates (read-only arrays)."""
+
+    I_eta_hat_kgm2: np.ndarray  # (n, n) Î_η
+    N_hat_rad_s2: np.ndarray  # (n,) N̂
+
+
 class ArmController:
-    """The adaptive arm loop; holds Î_η (n×n) and N̂ (n,)."""
+    """The adaptive arm loop; holds Î_η (n×n) and N̂ (n,) (its state)."""
 
     def __init__(self, config: ArmControlConfig) -> None:
         n = len(config.k9)
@@ -90,9 +105,27 @@ class ArmController:
         return {"I_eta_hat_diag_kgm2": np.diag(self.I_eta_hat).copy(), "N_hat_rad_s2":
                 self.N_hat.copy()}
 
+    def state(self) -> ArmControlState:
+        """The estimates, as a value (copies)."""
+        return ArmControlState(frozen_copy(self.I_eta_hat), frozen_copy(self.N_hat))
+
+    def with_state(self, state: ArmControlState) -> ArmController:
+        """A new controller with this one's configuration and ``state`` (taken as given, not
+        projected); this one is unchanged."""
+        n = self.n_joints
+        if np.shape(state.I_eta_hat_kgm2) != (n, n) or np.shape(state.N_hat_rad_s2) != (n,):
+            raise ValueError(f"a state of shapes {np.shape(state.I_eta_hat_kgm2)}, "
+                             f"{np.shape(state.N_hat_rad_s2)} for an arm of {n} joints")
+        new = copy.copy(self)
+        new.I_eta_hat = np.array(state.I_eta_hat_kgm2, dtype=float)
+        new.N_hat = np.array(state.N_hat_rad_s2, dtype=float)
+        return new
+
     def step(self, dt_s: float, eta: np.ndarray, eta_dot: np.ndarray, eta_d: np.ndarray,
-             eta_dot_d: np.ndarray, eta_ddot_d: np.ndarray) -> np.ndarray:
-        """Joint torques τ_η (N·m) from η, η̇ (rad, rad/s) and the reference; updates estimates."""
+             eta_dot_d: np.ndarray, eta_ddot_d: np.ndarray, adapt: bool = True) -> np.ndarray:
+        """Joint torques τ_η (N·m) from η, η̇ (rad, rad/s) and the reference; updates the
+        estimates, unless ``adapt`` is false (this step: a limp joint, whose error no torque
+        reaches) or the configuration's ``adaptation`` is."""
         cfg = self.config
         e9 = eta - eta_d
         e9_dot = eta_dot - eta_dot_d
@@ -101,6 +134,8 @@ class ArmController:
         limit = cfg.torque_limit_Nm
         self._tau_asked = self.I_eta_hat @ tau_bar
         tau = np.minimum(np.maximum(self._tau_asked, -limit), limit)
+        if not (adapt and cfg.adaptation):
+            return tau
         self.I_eta_hat = projected_step(self.I_eta_hat, -cfg.gamma_I_eta * np.outer(e10, tau_bar),
                                         dt_s, self._I_lo, self._I_hi)
         self.N_hat = projected_step(self.N_hat, cfg.gamma_N * e10, dt_s, -cfg.N_bound_rad_s2,

@@ -15,16 +15,21 @@ The model behind it (eq. 8) takes Ω ≈ Θ̇ (small angles); τ is applied as t
 φ_d and θ_d come from the position loop with no analytic derivatives, so they pass through a
 critically damped second-order command filter (natural frequency ``command_filter_rad_s``) that
 yields φ_d, φ̇_d, φ̈_d; this is the usual command-filtered backstepping.
+
+The loop's state (:class:`AttitudeControlState`) is its estimates and the command filter's state
+(:meth:`AttitudeController.state`, :meth:`AttitudeController.with_state`); with ``adaptation``
+false the estimates stay at their initial values (the ablation).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .adaptive import projected_step
+from .adaptive import frozen_copy, projected_step
 from .params import param, require_bounds
 from .rotations import wrap_angle
 
@@ -59,12 +64,24 @@ class AttitudeControlConfig:
                                                positive=True, description="body torque clamp")
     command_filter_rad_s: float = param(40.0, units="rad/s", positive=True,
                                         description="bandwidth of the φ_d, θ_d command filter")
+    adaptation: bool = param(True, description=(
+        "run the adaptive laws (eqs. 22–25); false: Î, Θ̂, τ̂_q frozen at Î(0), Θ̂(0), 0, the "
+        "ablation"))
 
     def __post_init__(self) -> None:
         require_bounds("inertia_bounds_kgm2", self.inertia_bounds_kgm2, "I_hat0_kgm2",
                        self.I_hat0_kgm2)
         require_bounds("Theta_bound", (-self.Theta_bound, self.Theta_bound), "Theta_hat0",
                        self.Theta_hat0)
+
+
+@dataclass(frozen=True, eq=False)
+class CommandFilterState:
+    """The state of a :class:`CommandFilter` (read-only arrays, one entry per component)."""
+
+    x: np.ndarray
+    x_dot: np.ndarray
+    x_ddot: np.ndarray
 
 
 class CommandFilter:
@@ -77,9 +94,22 @@ class CommandFilter:
         self.x_ddot = np.zeros(size)
 
     def reset(self, x: np.ndarray) -> None:
+        """At rest at ``x``."""
         self.x = np.array(x, dtype=float)
-        self.x_dot[:] = 0.0
-        self.x_ddot[:] = 0.0
+        self.x_dot = np.zeros_like(self.x)
+        self.x_ddot = np.zeros_like(self.x)
+
+    def state(self) -> CommandFilterState:
+        return CommandFilterState(frozen_copy(self.x), frozen_copy(self.x_dot),
+                                  frozen_copy(self.x_ddot))
+
+    def with_state(self, state: CommandFilterState) -> CommandFilter:
+        """A new filter of this bandwidth with ``state``; this one is unchanged."""
+        new = copy.copy(self)
+        new.x = np.array(state.x, dtype=float)
+        new.x_dot = np.array(state.x_dot, dtype=float)
+        new.x_ddot = np.array(state.x_ddot, dtype=float)
+        return new
 
     def step(self, dt_s: float, u: np.ndarray) -> None:
         """Advance by ``dt_s`` exactly for a held input (sub-stepped semi-implicit Euler)."""
@@ -92,17 +122,28 @@ class CommandFilter:
             self.x = self.x + h * self.x_dot
 
 
+@dataclass(frozen=True, eq=False)
+class AttitudeControlState:
+    """The state of the torque loop: its estimates (read-only arrays) and its command filter."""
+
+    I_hat_kgm2: np.ndarray  # (3,) Î_x, Î_y, Î_z
+    Theta_hat: np.ndarray  # (3,) Θ̂_φ, Θ̂_θ, Θ̂_ψ
+    tauq_hat_Nm: np.ndarray  # (2,) τ̂_xq, τ̂_yq
+    filter: CommandFilterState  # of (φ_d, θ_d)
+
+
 class AttitudeController:
-    """The adaptive torque loop; holds Î, Θ̂ and τ̂_q."""
+    """The adaptive torque loop; holds Î, Θ̂, τ̂_q and the command filter (its state)."""
 
     def __init__(self, config: AttitudeControlConfig) -> None:
         self.config = config
-        self._k_a = np.array([config.k3, config.k5, config.k7])
-        self._k_b = np.array([config.k4, config.k6, config.k8])
-        self._gamma_I = np.array(config.gamma_I)
-        self._gamma_T = np.array(config.gamma_Theta)
-        self._gamma_q = np.array([*config.gamma_tauq, 0.0])
-        self._limit = np.array(config.torque_limit_Nm)
+        # gains and limits per axis (φ, θ, ψ) as floats: the step works axis by axis
+        self._k_a_list = [config.k3, config.k5, config.k7]
+        self._k_b_list = [config.k4, config.k6, config.k8]
+        self._gamma_I_list = list(config.gamma_I)
+        self._gamma_T_list = list(config.gamma_Theta)
+        self._gamma_q_list = [*config.gamma_tauq, 0.0]
+        self._limit_list = list(config.torque_limit_Nm)
         self.I_hat = np.array(config.I_hat0_kgm2)
         self.Theta_hat = np.array(config.Theta_hat0)
         self.tauq_hat = np.zeros(3)
@@ -112,31 +153,62 @@ class AttitudeController:
         return {"I_hat_kgm2": self.I_hat.copy(), "Theta_hat": self.Theta_hat.copy(),
                 "tauq_hat_Nm": self.tauq_hat[:2].copy()}
 
+    def state(self) -> AttitudeControlState:
+        """The estimates and the command filter's state, as a value (copies)."""
+        return AttitudeControlState(frozen_copy(self.I_hat), frozen_copy(self.Theta_hat),
+                                    frozen_copy(self.tauq_hat[:2]), self.filter.state())
+
+    def with_state(self, state: AttitudeControlState) -> AttitudeController:
+        """A new controller with this one's configuration and ``state`` (taken as given);
+        this one is unchanged."""
+        new = copy.copy(self)
+        new.I_hat = np.array(state.I_hat_kgm2, dtype=float)
+        new.Theta_hat = np.array(state.Theta_hat, dtype=float)
+        new.tauq_hat = np.array([*state.tauq_hat_Nm, 0.0])
+        new.filter = self.filter.with_state(state.filter)
+        return new
+
     def reset(self, euler_zxy: np.ndarray) -> None:
+        """The command filter at rest at the attitude (φ, θ) of ``euler_zxy``; the estimates
+        stay."""
         self.filter.reset(euler_zxy[:2])
 
     def torque(self, dt_s: float, euler: np.ndarray, euler_rate: np.ndarray,
                euler_d: np.ndarray, euler_rate_d: np.ndarray,
                euler_acc_d: np.ndarray) -> np.ndarray:
         """τ (N·m) from Θ, Θ̇ and the reference Θ_d, Θ̇_d, Θ̈_d; updates the estimates."""
+        # per axis in floats (3-vectors: numpy's per-call cost would be most of the step)
         cfg = self.config
-        e_a = euler - euler_d
+        e_a = [a - b for a, b in zip(euler.tolist(), euler_d.tolist(), strict=True)]
         e_a[2] = wrap_angle(e_a[2])
-        e_a_dot = euler_rate - euler_rate_d
-        e_b = e_a_dot + self._k_a * e_a  # e₄, e₆, e₈
-        phi_dot, theta_dot, psi_dot = euler_rate
-        coupling = np.array([theta_dot * psi_dot, phi_dot * psi_dot, phi_dot * theta_dot])
-        tau_bar = -e_a - self._k_b * e_b + euler_acc_d - self._k_a * e_a_dot \
-            - self.Theta_hat * coupling
-        tau = np.minimum(np.maximum(self.I_hat * tau_bar + self.tauq_hat, -self._limit),
-                         self._limit)
+        rate = euler_rate.tolist()
+        e_a_dot = [a - b for a, b in zip(rate, euler_rate_d.tolist(), strict=True)]
+        phi_dot, theta_dot, psi_dot = rate
+        coupling = (theta_dot * psi_dot, phi_dot * psi_dot, phi_dot * theta_dot)
+        I_hat, Theta_hat, tauq_hat = (self.I_hat.tolist(), self.Theta_hat.tolist(),
+                                      self.tauq_hat.tolist())
+        e_b, tau_bar, tau = [0.0] * 3, [0.0] * 3, [0.0] * 3
+        for i, (k_a, k_b, acc_d, limit) in enumerate(zip(self._k_a_list, self._k_b_list,
+                                                         euler_acc_d.tolist(),
+                                                         self._limit_list, strict=True)):
+            e_b[i] = e_b_i = e_a_dot[i] + k_a * e_a[i]  # e₄, e₆, e₈
+            tau_bar[i] = tb = (-e_a[i] - k_b * e_b_i + acc_d - k_a * e_a_dot[i]
+                               - Theta_hat[i] * coupling[i])
+            tau[i] = min(max(I_hat[i] * tb + tauq_hat[i], -limit), limit)
+        out = np.array(tau)
+        if not cfg.adaptation:
+            return out
         lo, hi = cfg.inertia_bounds_kgm2
-        self.I_hat = projected_step(self.I_hat, -self._gamma_I * e_b * tau_bar, dt_s, lo, hi)
-        self.Theta_hat = projected_step(self.Theta_hat, self._gamma_T * e_b * coupling, dt_s,
-                                        -cfg.Theta_bound, cfg.Theta_bound)
-        self.tauq_hat = projected_step(self.tauq_hat, -self._gamma_q * e_b, dt_s,
-                                       -cfg.tauq_bound_Nm, cfg.tauq_bound_Nm)
-        return tau
+        T_lim, q_lim = cfg.Theta_bound, cfg.tauq_bound_Nm
+        for i, (g_I, g_T, g_q) in enumerate(zip(self._gamma_I_list, self._gamma_T_list,
+                                                self._gamma_q_list, strict=True)):
+            I_hat[i] = projected_step(I_hat[i], -g_I * e_b[i] * tau_bar[i], dt_s, lo, hi)
+            Theta_hat[i] = projected_step(Theta_hat[i], g_T * e_b[i] * coupling[i], dt_s,
+                                          -T_lim, T_lim)
+            tauq_hat[i] = projected_step(tauq_hat[i], -g_q * e_b[i], dt_s, -q_lim, q_lim)
+        self.I_hat, self.Theta_hat = np.array(I_hat), np.array(Theta_hat)
+        self.tauq_hat = np.array(tauq_hat)
+        return out
 
     def step(self, dt_s: float, euler: np.ndarray, euler_rate: np.ndarray, roll_pitch_d: np.ndarray,
              yaw_d: float, yaw_rate_d: float, yaw_acc_d: float) -> np.ndarray:

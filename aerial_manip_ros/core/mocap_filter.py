@@ -71,16 +71,23 @@ covariance is [p_W_B (W), attitude error about the axes of W]; the twist covaria
 [v_W_B (W), ω_B (B)]. Position and attitude are filtered independently, so the off-diagonal
 3×3 blocks are zero. :meth:`MocapEstimate.twist_in_body` gives the twist in B for an Odometry
 whose child frame is the body.
+
+The filter's state is a value (:class:`MocapFilterState`: the means, covariances and the
+bookkeeping of the rejections): :meth:`MocapFilter.state` gives it, :meth:`MocapFilter.with_state`
+returns a new filter with it (counters carried over, the original unchanged), so that an offline
+replay can start the filter from a recorded estimate.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
 
+from .adaptive import frozen_copy
 from .params import param, require, section
 from .rotations import R_to_quat, quat_multiply, quat_to_R, rot_x, rot_z
 
@@ -221,6 +228,25 @@ class MocapFrameTransform:
         return p_W_B, quat_W_B
 
 
+@dataclass(frozen=True, eq=False)
+class MocapFilterState:
+    """Everything the filter's next outputs depend on (arrays read-only)."""
+
+    stamp_s: float | None  # of the last accepted sample; None: not initialized
+    p_W_B: np.ndarray  # (3,) m, in W
+    v_W_B: np.ndarray  # (3,) m/s, in W
+    P_pos: np.ndarray  # (2, 2) covariance of (p, v), shared by the three axes
+    quat_W_B_wxyz: np.ndarray  # (4,) unit quaternion
+    omega_B: np.ndarray  # (3,) rad/s, in B
+    P_att: np.ndarray  # (6, 6) covariance of (δθ_B, ω_B)
+    back_run: tuple[float, float, int] | None  # backwards stamps in a row: first, newest, count
+    back_pending: bool  # a run of ≥ 2 seen: the next forward sample re-initializes
+    run_pose: tuple[np.ndarray, np.ndarray] | None  # newest forward pose as given (p_M, q_M)
+    run_first_s: float  # stamps of the first and newest sample of that pose
+    run_last_s: float
+    frozen: bool  # a sample of the current run was rejected as frozen
+
+
 @dataclass(frozen=True)
 class MocapUpdate:
     """Outcome of one MOCAP sample."""
@@ -288,6 +314,35 @@ class MocapFilter:
         self._run_pose: tuple[np.ndarray, np.ndarray] | None = None
         self._run_first_s = self._run_last_s = math.nan
         self._frozen = False  # a sample of the current run was rejected as frozen
+
+    def state(self) -> MocapFilterState:
+        """The filter's state, as a value (copies)."""
+        run = self._run_pose
+        return MocapFilterState(
+            self._stamp_s, frozen_copy(self._x_pos[0]), frozen_copy(self._x_pos[1]),
+            frozen_copy(self._P_pos), frozen_copy(self._quat), frozen_copy(self._omega_B),
+            frozen_copy(self._P_att), self._back_run, self._back_pending,
+            None if run is None else (frozen_copy(run[0]), frozen_copy(run[1])),
+            self._run_first_s, self._run_last_s, self._frozen)
+
+    def with_state(self, state: MocapFilterState) -> MocapFilter:
+        """A new filter with this one's configuration and counters (copies) and ``state``
+        (taken as given); this one is unchanged."""
+        new = copy.copy(self)
+        new.initialized_by = Counter(self.initialized_by)
+        new.rejected = Counter(self.rejected)
+        new._stamp_s = None if state.stamp_s is None else float(state.stamp_s)
+        new._x_pos = np.array([state.p_W_B, state.v_W_B], dtype=float)
+        new._P_pos = np.array(state.P_pos, dtype=float)
+        new._quat = np.array(state.quat_W_B_wxyz, dtype=float)
+        new._omega_B = np.array(state.omega_B, dtype=float)
+        new._P_att = np.array(state.P_att, dtype=float)
+        new._back_run, new._back_pending = state.back_run, state.back_pending
+        run = state.run_pose
+        new._run_pose = None if run is None else (np.array(run[0]), np.array(run[1]))
+        new._run_first_s, new._run_last_s = state.run_first_s, state.run_last_s
+        new._frozen = state.frozen
+        return new
 
     @property
     def initialized(self) -> bool:

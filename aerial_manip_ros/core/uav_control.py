@@ -8,7 +8,9 @@ the paper's "R_μ⁻¹" of a 3-vector as the left inverse R_μᵀ of the unit ve
 attitude tracked, R_μ F = F_W and the proof of eq. (29) applies unchanged.
 
 Adaptive laws (projected onto physical bounds, see :mod:`.adaptive`):
-m̂̇ = −γ_m·e₂ᵀa (eq. 22), F̂̇_q = γ_Fq ⊙ e₂ (eq. 23).
+m̂̇ = −γ_m·e₂ᵀa (eq. 22), F̂̇_q = γ_Fq ⊙ e₂ (eq. 23); with ``adaptation`` false both stay at
+their values (the ablation). The estimates are the loop's state (:class:`UavControlState`,
+:meth:`UavPositionController.state`, :meth:`UavPositionController.with_state`).
 
 Safety limits outside the paper: the tilt of F_W is limited to ``max_tilt_rad`` (its horizontal
 part is scaled down; a force asked downward keeps an upward F_z of 1 mN) and the thrust is
@@ -18,12 +20,13 @@ diagnostics, a limit that bound the last command and an estimate held at its pro
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .adaptive import bound_message, projected_step
+from .adaptive import bound_message, frozen_copy, projected_step
 from .params import param, require, require_bounds
 from .rotations import thrust_axis, thrust_direction_to_euler_zxy
 
@@ -48,6 +51,9 @@ class UavControlConfig:
                                               description="thrust clamp")
     max_tilt_rad: float = param(0.6, units="rad", positive=True, max=1.4,
                                 description="largest tilt of the commanded force")
+    adaptation: bool = param(True, description=(
+        "run the adaptive laws (eqs. 22, 23); false: m̂ and F̂_q frozen at their values (m̂(0), "
+        "0 from the start), the ablation"))
 
     def __post_init__(self) -> None:
         require_bounds("mass_bounds_kg", self.mass_bounds_kg, "m_hat0_kg", self.m_hat0_kg)
@@ -68,8 +74,16 @@ class UavCommand:
     e2: np.ndarray
 
 
+@dataclass(frozen=True, eq=False)
+class UavControlState:
+    """The state of the position loop: its estimates."""
+
+    m_hat_kg: float  # m̂
+    Fq_hat_N: np.ndarray  # (3,) F̂_q in W, read-only
+
+
 class UavPositionController:
-    """The adaptive position loop; holds the estimates m̂ and F̂_q."""
+    """The adaptive position loop; holds the estimates m̂ and F̂_q (its state)."""
 
     def __init__(self, config: UavControlConfig, gravity_m_s2: float) -> None:
         self.g = gravity_m_s2
@@ -91,6 +105,18 @@ class UavPositionController:
 
     def estimates(self) -> dict[str, float | np.ndarray]:
         return {"m_hat_kg": self.m_hat, "Fq_hat_N": self.Fq_hat.copy()}
+
+    def state(self) -> UavControlState:
+        """The estimates, as a value (copies)."""
+        return UavControlState(float(self.m_hat), frozen_copy(self.Fq_hat))
+
+    def with_state(self, state: UavControlState) -> UavPositionController:
+        """A new controller with this one's configuration and ``state`` (taken as given, not
+        projected); this one is unchanged."""
+        new = copy.copy(self)
+        new.m_hat = float(state.m_hat_kg)
+        new.Fq_hat = np.array(state.Fq_hat_N, dtype=float)
+        return new
 
     def nominal_acceleration(self, p: np.ndarray, v: np.ndarray, p_d: np.ndarray,
                              v_d: np.ndarray, a_d: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -120,10 +146,11 @@ class UavPositionController:
         thrust_asked = float(thrust_axis(*euler_zxy) @ F)
         thrust = min(max(thrust_asked, lo), hi)
         self._last = (thrust_asked, horizontal, Fz_asked, tilt_limited)
-        self.m_hat = projected_step(self.m_hat, -cfg.gamma_m * float(e2 @ a), dt_s, self._m_lo,
-                                    self._m_hi)
-        self.Fq_hat = projected_step(self.Fq_hat, self._gamma_Fq * e2, dt_s, -cfg.Fq_bound_N,
-                                     cfg.Fq_bound_N)
+        if cfg.adaptation:
+            self.m_hat = projected_step(self.m_hat, -cfg.gamma_m * float(e2 @ a), dt_s,
+                                        self._m_lo, self._m_hi)
+            self.Fq_hat = projected_step(self.Fq_hat, self._gamma_Fq * e2, dt_s,
+                                         -cfg.Fq_bound_N, cfg.Fq_bound_N)
         return UavCommand(thrust, roll_d, pitch_d, yaw_d, F, e1, e2)
 
     def degradations(self) -> tuple[str, ...]:

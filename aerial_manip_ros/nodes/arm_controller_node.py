@@ -2,9 +2,10 @@
 
 The bus thread (:class:`~aerial_manip_ros.drivers.xm430_bus.Xm430BusRunner`) reads the joints,
 runs :class:`~aerial_manip_ros.core.arm_control.ArmController` (eqs. 23-25) on the newest arm
-reference and writes Goal Current, all in one 10 ms cycle, then publishes ``joint_states``
-(sensor_msgs/JointState; effort: the servo model's torque of Present Current, N·m). Both
-messages are handled as CDR bytes (:mod:`.cdr`), never as Python messages.
+reference (:func:`~aerial_manip_ros.core.loops.arm_tick`) and writes Goal Current, all in one
+10 ms cycle, then publishes ``joint_states`` (sensor_msgs/JointState; effort: the servo model's
+torque of Present Current, N·m). Both messages are handled as CDR bytes (:mod:`.cdr`), never as
+Python messages.
 
 With no reference yet, or one older than ``reference_timeout_s``, the arm holds the position it
 had when the reference went missing (zero rates). In a cycle where a joint gave no valid reply
@@ -52,6 +53,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from ..core.arm_control import ArmControlConfig, ArmController
+from ..core.loops import arm_tick
 from ..core.params import param, require, section
 from ..drivers.xm430_bus import (
     JointReading,
@@ -253,29 +255,22 @@ class ArmControllerNode(HardwareNode):
             if any(reading.stale):
                 self._stale_cycles += 1
                 return self._tau
+            cfg: ArmControllerNodeConfig = self.params.config
             ref = self._ref
-            if ref is not None and now - ref.stamp_s <= self.params.config.reference_timeout_s:
-                if self._hold is not None:
-                    self.get_logger().info("arm reference: tracking")
-                self._hold = None
-                eta_d, eta_dot_d, eta_ddot_d = ref.eta, ref.eta_dot, ref.eta_ddot
-            else:
-                if self._hold is None:
-                    self._hold = reading.eta_rad.copy()
-                    self._holding_since = now
-                    if ref is not None:
-                        self.get_logger().warning("arm reference stale: holding position")
-                zero = np.zeros_like(self._hold)
-                eta_d, eta_dot_d, eta_ddot_d = self._hold, zero, zero
-            ctl = self.controller
-            held = (ctl.I_eta_hat, ctl.N_hat) if not all(reading.torque_enabled) else None
-            tau = ctl.step(1.0 / self.params.config.rate_hz, reading.eta_rad,
-                           reading.eta_dot_rad_s, eta_d, eta_dot_d, eta_ddot_d)
-            if held is not None:  # a limp joint: control the others, adapt nothing
-                ctl.I_eta_hat, ctl.N_hat = held
-                self._limp_cycles += 1
-            self._tau = tau
-        return tau
+            limp = not all(reading.torque_enabled)  # control the others, adapt nothing
+            tick = arm_tick(self.controller, 1.0 / cfg.rate_hz, now, reading.eta_rad,
+                            reading.eta_dot_rad_s, ref, cfg.reference_timeout_s, self._hold,
+                            adapt=not limp)
+            if tick.hold_eta_rad is None and self._hold is not None:
+                self.get_logger().info("arm reference: tracking")
+            elif tick.hold_eta_rad is not None and self._hold is None:
+                self._holding_since = now
+                if ref is not None:
+                    self.get_logger().warning("arm reference stale: holding position")
+            self._hold = tick.hold_eta_rad
+            self._limp_cycles += limp
+            self._tau = tick.tau_Nm
+        return tick.tau_Nm
 
     def _publish(self, reading: JointReading) -> None:
         """(bus thread) joint_states of this cycle, stamped at the read (on the node clock)."""

@@ -1,8 +1,9 @@
 """The UAV controller node: the paper's adaptive backstepping position loop at 200 Hz, to PX4.
 
-Each tick takes the newest odometry, predicts it to now (p + v·age), takes the newest UAV
-reference, runs :class:`~aerial_manip_ros.core.uav_control.UavPositionController` (eqs. 15-19,
-22) and hands the attitude + thrust setpoint to the PX4 link (MAVLink SET_ATTITUDE_TARGET; PX4
+Each tick (:func:`~aerial_manip_ros.core.loops.uav_tick`, which the offline evaluator replays)
+takes the newest odometry, predicts it to now (p + v·age), takes the newest UAV reference, runs
+:class:`~aerial_manip_ros.core.uav_control.UavPositionController` (eqs. 15-19, 22) and hands
+the attitude + thrust setpoint to the PX4 link (MAVLink SET_ATTITUDE_TARGET; PX4
 closes the attitude loop). Odometry is also forwarded to PX4's EKF2 (ODOMETRY, VISION).
 
 Flight states, published on ``flight_state`` (std_msgs/String, latched) at every change:
@@ -66,8 +67,8 @@ from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
+from ..core.loops import euler_of, idle_setpoint, uav_tick
 from ..core.params import param, section
-from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
 from ..core.uav_control import UavControlConfig, UavPositionController
 from ..drivers.px4_link import Px4Aborted, Px4Link, Px4LinkConfig, Px4LinkError, Px4OpenError
 from ..drivers.timing import make_thread_realtime, next_deadline
@@ -180,7 +181,7 @@ class UavControllerNode(HardwareNode):
         self._loop: threading.Thread | None = None  # while active
         self._odom: OdometrySample | None = None
         self._ref: PointReference | None = None
-        self._held_ref: PointReference | None = None
+        self._ref_held = False  # (loop thread) the reference is stale: held at rest
         self._odom_rate = RateMeter()
         self._euler_of: OdometrySample | None = None  # (loop thread) the sample of _euler_zxy
         self._euler_zxy = np.zeros(3)
@@ -364,26 +365,11 @@ class UavControllerNode(HardwareNode):
     def _odometry_age(self, now_s: float) -> float:
         return math.inf if self._odom is None else now_s - self._odom.stamp_s
 
-    def _reference(self, now_s: float) -> PointReference | None:
-        """The newest reference, or the last one held at rest once it is older than the
-        timeout."""
-        ref = self._ref
-        if ref is None:
-            return None
-        if now_s - ref.stamp_s <= self.params.config.reference_timeout_s:
-            self._held_ref = None
-            return ref
-        if self._held_ref is None:
-            self._held_ref = PointReference(ref.stamp_s, ref.p_W, np.zeros(3), np.zeros(3),
-                                            ref.psi)
-            self.get_logger().warning("UAV reference stale: holding its last position")
-        return self._held_ref
-
     def _euler(self, odom: OdometrySample) -> np.ndarray:
         """(loop thread) Θ = (φ, θ, ψ) (rad, z-x-y) of the sample, computed once per sample."""
         if odom is not self._euler_of:
             self._euler_of = odom
-            self._euler_zxy = R_to_euler_zxy(quat_to_R(odom.quat_W_B_wxyz))
+            self._euler_zxy = euler_of(odom)
         return self._euler_zxy
 
     def _tick(self) -> None:
@@ -409,19 +395,22 @@ class UavControllerNode(HardwareNode):
                 return
             if state not in STREAMING or odom is None:
                 return  # landing, pilot, killed: PX4 flies; idle while PX4 is unheard or armed
-            ref = self._hold if state == FlightState.STOWING else self._reference(now)
+            stowing = state == FlightState.STOWING
+            ref = self._hold if stowing else self._ref
             if ref is None:
                 return
-            age = max(0.0, now - odom.stamp_s)
-            p = odom.p_W_B + odom.v_W_B * age  # the newest sample predicted to now
-            cmd = self.controller.step(self._dt, p, odom.v_W_B, self._euler(odom), ref.p_W,
-                                       ref.v_W, ref.a_W, ref.psi)
-        q = R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, cmd.yaw_d))
-        if not link.set_attitude_setpoint(q, cmd.thrust_N,
-                                          ros_to_monotonic_s(self, odom.stamp_s)):
+            # the hold while stowing is at rest already: it never goes stale
+            timeout = math.inf if stowing else self.params.config.reference_timeout_s
+            tick = uav_tick(self.controller, self._dt, now, odom, ref, timeout,
+                            self._euler(odom))
+            if tick.reference_held and not self._ref_held:
+                self.get_logger().warning("UAV reference stale: holding its last position")
+            self._ref_held = tick.reference_held
+        q, thrust = tick.quat_W_Bd_wxyz, tick.command.thrust_N
+        if not link.set_attitude_setpoint(q, thrust, ros_to_monotonic_s(self, odom.stamp_s)):
             self._report("the link refused a non-finite setpoint; the last one holds")
             return
-        self._publish_setpoint(now, q, cmd.thrust_N)
+        self._publish_setpoint(now, q, thrust)
 
     def _supervise(self, armed: bool, mode: str, alive: bool) -> None:
         """(lock held) Follow what PX4 reports: OFFBOARD left or a disarm that was not ours
@@ -457,8 +446,7 @@ class UavControllerNode(HardwareNode):
 
     def _send_idle(self, now: float, odom: OdometrySample | None) -> None:
         """Level attitude at the current yaw, zero thrust: keeps the stream up for OFFBOARD."""
-        yaw = 0.0 if odom is None else self._euler(odom)[2]
-        q = R_to_quat(euler_zxy_to_R(0.0, 0.0, yaw))
+        q = idle_setpoint(None if odom is None else self._euler(odom))
         self.link.set_attitude_setpoint(q, 0.0)
         self._publish_setpoint(now, q, 0.0)
 

@@ -25,7 +25,7 @@ from geometry_msgs.msg import Point, PointStamped, PoseStamped, QuaternionStampe
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 
-from aerial_manip_ros.bags import evaluator
+from aerial_manip_ros.bags import evaluator, stage_uav
 from aerial_manip_ros.bags.bagio import BagError, BagWriter, bag_topics, typestore
 from aerial_manip_ros.core.mocap_filter import MocapFilter
 from aerial_manip_ros.core.nsb import NsbGenerator
@@ -388,8 +388,8 @@ def test_the_report_of_a_twin_bag_uses_the_truth(tmp_path, cfgs):
 def test_estimates_received_late_are_paired_with_the_tick_they_follow():
     # setpoints every 20 ms, estimates on every 5th from the 3rd; the recorder's backlog
     # delays some estimates by up to 90 ms (past the next setpoints' receipt)
-    points = [evaluator._Setpoint(i * 20_000_000, i * 0.02, i * 20_000_000 + 500_000,
-                                  np.array([1.0, 0.0, 0.0, 0.0]), 30.0) for i in range(60)]
+    points = [stage_uav.Setpoint(i * 20_000_000, i * 0.02, i * 20_000_000 + 500_000,
+                                 np.array([1.0, 0.0, 0.0, 0.0]), 30.0) for i in range(60)]
     est = evaluator.Stream("estimates")
     for k, i in enumerate(range(2, 60, 5)):
         lag = 90_000_000 if k % 3 == 1 else 600_000

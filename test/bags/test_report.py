@@ -34,10 +34,10 @@ def test_the_report_of_the_twin_bag_has_metrics_a_table_and_the_figures(tmp_path
     table = (tmp_path / "report.md").read_text()
     assert "| EE RMSE after take-off |" in table and "twin truth" in table
     assert "| joint_states longest gap |" in table
+    names = {Path(f).name for f in result["figures"]}
     for name in ("ee_trajectory.png", "uav_trajectory.png", "joint_angles.png",
                  "obstacle_distance.png", "ee_error.png", "rmse.png", "estimates.png"):
-        assert (tmp_path / name).stat().st_size > 10_000, name
-    assert len(result["figures"]) == 7
+        assert name in names and (tmp_path / name).stat().st_size > 10_000, name
 
 
 def test_a_bag_without_joint_states_is_refused_naming_the_topic(tmp_path):

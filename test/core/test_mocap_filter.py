@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -743,3 +744,73 @@ def test_config_loads_from_yaml_mapping():
     assert cfg.transform.frame == "motive_z_up" and cfg.transform.offset_m == (0.0, 0.0, 0.05)
     assert (cfg.gate_m, cfg.stale_after_s, cfg.max_dt_s) == (0.3, 0.05, 0.5)
     assert MocapFilterConfig().transform.frame == "motive_y_up"
+
+
+# --- explicit state ---------------------------------------------------------------------------
+
+
+def _eventful_samples(rng: np.random.Generator) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """Samples of a moving, turning body with a frozen stretch, a late frame, a jump and a
+    clock step back: every part of the filter's state is exercised."""
+    out = []
+    stamps = _stamps(rng, 200)
+    for k, t in enumerate(stamps):
+        p = np.array([0.3 * t, -0.1 * t, 1.0]) + rng.normal(0.0, 1e-3, 3)
+        q = quat_exp(np.array([0.0, 0.1, 0.4 * t]) + rng.normal(0.0, 1e-3, 3))
+        if 60 <= k < 100:  # frozen: the pose of sample 60 repeated with new stamps
+            p, q = out[59][1] if k > 60 else p, out[59][2] if k > 60 else q
+        if k == 120:
+            p = p + 1.0  # a jump, rejected by the gate
+        out.append((float(t), p, q))
+    out.insert(140, (float(stamps[138]), out[138][1], out[138][2]))  # a late frame
+    back = [(float(stamps[150] - 0.05 + k / RATE_HZ), out[150][1], out[150][2])
+            for k in range(3)]  # the clock stepped back
+    return out[:151] + back + out[151:]
+
+
+def test_a_filter_restored_from_its_state_filters_as_the_original():
+    cfg = _enu(frozen_after_s=0.1)
+    samples = _eventful_samples(np.random.default_rng(90))
+    for cut in (1, 70, 121, 152, 155):  # fresh, frozen, after a jump, in a clock step back
+        original = MocapFilter(cfg)
+        for s in samples[:cut]:
+            original.update(*s)
+        state = original.state()
+        restored = MocapFilter(cfg).with_state(state)  # another instance, never fed
+        assert restored.frozen == original.frozen
+        for s in samples[cut:]:
+            a, b = restored.update(*s), original.update(*s)
+            assert (a.accepted, a.reason, a.reinitialized) == (b.accepted, b.reason,
+                                                               b.reinitialized)
+            _same_estimate(restored.estimate(), original.estimate())
+            _same_estimate(restored.predict(s[0] + 0.004), original.predict(s[0] + 0.004))
+        assert all(not getattr(state, f).flags.writeable
+                   for f in ("p_W_B", "v_W_B", "P_pos", "quat_W_B_wxyz", "omega_B", "P_att"))
+    counters = original.counters()  # the samples exercised what the state must carry
+    assert all(counters[k] for k in (f"rejected: {REASON_FROZEN}", f"rejected: {REASON_BACKWARDS}",
+                                     f"rejected: {REASON_POSITION_JUMP}",
+                                     f"initialized: {INIT_CLOCK_STEP}",
+                                     f"initialized: {INIT_UNFROZEN}")), counters
+
+
+def test_with_state_leaves_the_original_and_its_counters():
+    original = MocapFilter(_enu())
+    t = _warm(original)
+    counters = original.counters()
+    est = original.estimate()
+    copy = original.with_state(original.state())
+    assert copy.update(t + 1.0 / RATE_HZ, np.array([0.01, 0.0, 0.0]), IDENTITY).accepted
+    copy.update(t, np.zeros(3), IDENTITY)  # rejected: backwards
+    assert original.counters() == counters
+    _same_estimate(original.estimate(), est)
+    assert copy.counters()["accepted"] == counters["accepted"] + 1
+
+
+def test_a_state_with_another_mean_is_the_filter_started_there():
+    f = MocapFilter(_enu())
+    t = _warm(f)
+    p, v = np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.0, -0.1])
+    moved = f.with_state(dataclasses.replace(f.state(), p_W_B=p, v_W_B=v))
+    est = moved.predict(t + 0.05)
+    np.testing.assert_allclose(est.p_W_B, p + 0.05 * v, atol=1e-15)
+    np.testing.assert_array_equal(est.pose_covariance, f.predict(t + 0.05).pose_covariance)
