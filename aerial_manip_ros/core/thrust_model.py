@@ -6,7 +6,9 @@ PX4 takes the thrust of SET_ATTITUDE_TARGET as a normalized signal u ∈ [0, 1].
     F(u) = F_max·(k·u² + (1 − k)·u).
 
 F_max is not measured directly: it follows from the hover point, the normalized thrust u_h that
-holds a vehicle of weight ``hover_force_N`` (PX4's MPC_THR_HOVER):
+holds a vehicle of weight ``hover_force_N`` (PX4's hover-thrust estimate of this vehicle as
+flown: the flight log's ``hover_thrust_estimate.hover_thrust``; not MPC_THR_HOVER, which is only
+the estimator's starting point and is never written back):
 F_max = F_h/(k·u_h² + (1 − k)·u_h).
 The ground station inverts the curve to send u for the thrust in newtons its controller wants,
 clamped to [``min_normalized``, ``max_normalized``].
@@ -25,7 +27,9 @@ class ThrustModelConfig:
     """The thrust curve the ground station assumes."""
 
     hover_normalized: float = param(0.5, min=0.05, max=0.95,
-                                    description="u_h: normalized thrust at hover (MPC_THR_HOVER)")
+                                    description="u_h: normalized thrust at hover (PX4's hover-thrust "
+                                                "estimate, ulog hover_thrust_estimate."
+                                                "hover_thrust; not MPC_THR_HOVER)")
     hover_force_N: float = param(31.4, units="N", positive=True,
                                  description="weight held at u_h (mass × g of the rig when u_h "
                                              "was measured)")

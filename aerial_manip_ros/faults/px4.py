@@ -30,8 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.loops import euler_of, setpoint_quat
 from ..core.params import load
-from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
+from ..core.rotations import quat_to_R
 from ..core.thrust_model import ThrustModel
 from ..core.trajectory import quintic
 from ..core.uav_control import UavControlConfig, UavPositionController
@@ -251,13 +252,13 @@ class CoreFlight:
         s = self._sample
         t = 0.0 if self._t0 is None else now - self._t0
         p_d, v_d, a_d = self.mission(t)
-        euler = R_to_euler_zxy(quat_to_R(s.quat_W_B_wxyz))
+        euler = euler_of(s)
         cmd = self.controller.step(0.005, s.p_W_B, s.v_W_B, euler, p_d, v_d, a_d, 0.0)
         if self._t0 is not None:
             self.errors.append((t, s.p_W_B - p_d))
         if self.override is not None:
             return self.override
-        return R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, cmd.yaw_d)), cmd.thrust_N
+        return setpoint_quat(cmd), cmd.thrust_N
 
 
 @contextlib.contextmanager
