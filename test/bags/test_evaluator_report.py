@@ -18,6 +18,7 @@ import bisect
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -108,8 +109,10 @@ class _Bag:
 
 
 def make_flight_bag(path: Path, cfgs: evaluator.GraphConfigs, namespace: str = "",
-                    truth: bool = False, flight_s: float = FLIGHT_S) -> Path:
-    """A bag of the graph flying the scripted motion (see the module docstring)."""
+                    truth: bool = False, flight_s: float = FLIGHT_S,
+                    extra: tuple[tuple[float, str, Any], ...] = ()) -> Path:
+    """A bag of the graph flying the scripted motion (see the module docstring), with the
+    ``extra`` messages (receive time after the start s, topic, message) in it too."""
     rng = np.random.default_rng(7)
     bag = _Bag(namespace)
     start = T0_S + IDLE_S
@@ -243,6 +246,8 @@ def make_flight_bag(path: Path, cfgs: evaluator.GraphConfigs, namespace: str = "
             msg.layout.dim = [MultiArrayDimension(label=",".join(ESTIMATE_LABELS),
                                                   size=len(values), stride=len(values))]
             bag.add(now + 0.6 * MS, "estimates", msg)
+    for after_s, topic, msg in extra:
+        bag.add(start + after_s, topic, msg)
     return bag.write(path)
 
 
@@ -383,6 +388,23 @@ def test_the_report_of_a_twin_bag_uses_the_truth(tmp_path, cfgs):
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["measured_from"] == "twin truth"
     assert not list((tmp_path / "out").glob("*.png"))
+
+
+def test_the_report_skips_and_counts_the_messages_the_nodes_would_ignore(tmp_path, cfgs):
+    """A joint state with a NaN angle and one naming other joints: the nodes drop such
+    messages, so the report does too, counting them (it used to stop at the first)."""
+    from aerial_manip_ros.bags.report import report
+
+    t = T0_S + IDLE_S + 1.0
+    nan = joint_state_msg(t, cfgs.joint_names, np.array([0.0, math.nan, 1.0]), np.zeros(3),
+                          np.zeros(3))
+    wrong = joint_state_msg(t, ("a", "b", "c"), np.zeros(3), np.zeros(3), np.zeros(3))
+    bag = make_flight_bag(tmp_path / "bad", cfgs, truth=True,
+                          extra=((1.0, "joint_states", nan), (2.0, "joint_states", wrong)))
+    report(bag, tmp_path / "out", [TWIN_YAML], figures=False, progress=False)
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["ignored_messages"] == {"joint_states": 2}
+    assert math.isfinite(metrics["metrics"]["ee_rmse_m"])
 
 
 def test_estimates_received_late_are_paired_with_the_tick_they_follow():
