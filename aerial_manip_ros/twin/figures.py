@@ -9,7 +9,7 @@ state, nothing kept alive after a call.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -38,10 +38,13 @@ Colour = tuple[float, ...] | str
 def write_figures(out_dir: Path, scenario_title: str, logs: list[CaseLog]) -> list[Path]:
     """Write the scenario's figures as PNG files into ``out_dir`` and return their paths.
 
-    Files: ``ee_trajectory.png`` (Figs. 4/6), ``uav_trajectory.png``, ``joint_angles.png``
-    (Fig. 5), ``obstacle_distance.png`` (Fig. 7, only when a case has obstacles),
-    ``ee_error.png`` (Fig. 8), ``rmse.png`` (Fig. 9) and ``estimates.png`` (only when a case
-    logs adaptive estimates).
+    Files: ``ee_trajectory.png`` (Figs. 4/6/12/13), ``ee_position.png`` (the same per axis vs
+    t), ``uav_trajectory.png``, ``uav_position.png`` (Fig. 15), ``uav_error.png`` (Fig. 16),
+    ``joint_angles.png`` (Figs. 5/17), ``joint_error.png`` (Fig. 18), ``obstacle_distance.png``
+    (Fig. 7, only when a case has obstacles), ``ee_error.png`` (Figs. 8/14), ``rmse.png``
+    (Figs. 9/19), ``attitude.png`` (Θ and its setpoint, only when a case logs the setpoint),
+    ``commands.png`` (thrust, body torques when logged, joint torques) and ``estimates.png``
+    (only when a case logs adaptive estimates).
 
     Raises:
         ValueError: when ``logs`` is empty, or a case has no samples after take-off.
@@ -55,13 +58,33 @@ def write_figures(out_dir: Path, scenario_title: str, logs: list[CaseLog]) -> li
         "ee_trajectory": _trajectory_figure(
             f"{scenario_title}: end-effector trajectory", logs, colours, "p_W_E", "p_W_Ed",
             with_3d=True),
+        "ee_position": _per_axis_figure(
+            f"{scenario_title}: end-effector position", logs, colours, "p_W_E", "p_W_Ed",
+            [f"{name} (m)" for name in _AXIS_NAMES]),
         "uav_trajectory": _trajectory_figure(
             f"{scenario_title}: UAV trajectory and NSB reference", logs, colours, "p_W_B",
             "p_W_Bd", with_3d=False),
+        "uav_position": _per_axis_figure(
+            f"{scenario_title}: UAV position and reference", logs, colours, "p_W_B", "p_W_Bd",
+            [f"{name} (m)" for name in _AXIS_NAMES]),
+        "uav_error": _error_figure(
+            f"{scenario_title}: UAV tracking error", logs, colours,
+            lambda log: log.p_W_B - log.p_W_Bd, [f"e_{name} (m)" for name in _AXIS_NAMES],
+            norm_label="|e| (m)"),
         "joint_angles": _joint_angles_figure(scenario_title, logs, colours),
+        "joint_error": _error_figure(
+            f"{scenario_title}: joint tracking error η − η_d", logs, colours,
+            lambda log: log.eta_rad - log.eta_d_rad,
+            [f"e_η{i + 1} (rad)" for i in range(logs[0].eta_rad.shape[1])]),
         "obstacle_distance": _obstacle_distance_figure(scenario_title, logs, colours),
-        "ee_error": _ee_error_figure(scenario_title, logs, colours),
+        "ee_error": _error_figure(
+            f"{scenario_title}: end-effector tracking error", logs, colours, ee_error_W_m,
+            [f"e_{name} (m)" for name in _AXIS_NAMES], norm_label="|e| (m)"),
         "rmse": _rmse_figure(scenario_title, logs, colours),
+        "attitude": _per_axis_figure(
+            f"{scenario_title}: attitude and its setpoint", logs, colours, "euler_zxy_rad",
+            "euler_d_rad", ["φ (rad)", "θ (rad)", "ψ (rad)"]),
+        "commands": _commands_figure(scenario_title, logs, colours),
         "estimates": _estimates_figure(scenario_title, logs, colours),
     }
     paths = []
@@ -233,15 +256,58 @@ def _obstacle_distance_figure(scenario_title: str, logs: Sequence[CaseLog],
     return figure
 
 
-def _ee_error_figure(scenario_title: str, logs: Sequence[CaseLog],
-                     colours: Sequence[Colour]) -> Figure:
-    """EE tracking error p_W_E − p_W_Ed (m) per axis and its norm vs t (Fig. 8)."""
-    figure = _new_figure(f"{scenario_title}: end-effector tracking error", 10.0, 9.0)
-    axes = _time_axes(figure, logs, [*(f"e_{name} (m)" for name in _AXIS_NAMES), "|e| (m)"])
+def _per_axis_figure(title: str, logs: Sequence[CaseLog], colours: Sequence[Colour],
+                     measured_key: str, reference_key: str,
+                     ylabels: Sequence[str]) -> Figure | None:
+    """Each column of ``measured_key`` vs t, one subplot per column, with the reference
+    ``reference_key`` dashed; None when no case logs the reference."""
+    logs_with = [(log, colour) for log, colour in zip(logs, colours, strict=True)
+                 if getattr(log, reference_key) is not None]
+    if not logs_with:
+        return None
+    figure = _new_figure(title, 10.0, 2.6 * len(ylabels) + 1.0)
+    axes = _time_axes(figure, logs, ylabels)
+    references = _references([log for log, _ in logs_with], [c for _, c in logs_with],
+                             reference_key)
+    for i, ax in enumerate(axes):
+        for log, colour in logs_with:
+            _plot_columns(ax, log.t_s, getattr(log, measured_key)[:, i], colour, log.name)
+        for label, colour, log in references:
+            _plot_columns(ax, log.t_s, getattr(log, reference_key)[:, i], colour, label,
+                          linestyle="--")
+    _figure_legend(figure)
+    return figure
+
+
+def _error_figure(title: str, logs: Sequence[CaseLog], colours: Sequence[Colour],
+                  error_of: Callable[[CaseLog], np.ndarray], ylabels: Sequence[str],
+                  norm_label: str | None = None) -> Figure:
+    """A tracking error (N, k) per column vs t, and its norm when ``norm_label`` is given
+    (Figs. 8, 14, 16, 18)."""
+    labels = [*ylabels, *([norm_label] if norm_label else [])]
+    figure = _new_figure(title, 10.0, 2.2 * len(labels) + 1.0)
+    axes = _time_axes(figure, logs, labels)
     for log, colour in zip(logs, colours, strict=True):
-        error_m = ee_error_W_m(log)
-        for ax, values_m in zip(axes, (*error_m.T, np.linalg.norm(error_m, axis=1)), strict=True):
-            _plot_columns(ax, log.t_s, values_m, colour, log.name)
+        error = error_of(log)
+        columns = [*error.T, *([np.linalg.norm(error, axis=1)] if norm_label else [])]
+        for ax, values in zip(axes, columns, strict=True):
+            _plot_columns(ax, log.t_s, values, colour, log.name)
+    _figure_legend(figure)
+    return figure
+
+
+def _commands_figure(scenario_title: str, logs: Sequence[CaseLog],
+                     colours: Sequence[Colour]) -> Figure:
+    """Thrust (N), body torques (N·m, when logged) and joint torques (N·m) commanded vs t."""
+    with_body = any(log.tau_B_Nm is not None for log in logs)
+    labels = ["thrust (N)", *(["τ_B (N·m)"] if with_body else []), "τ_η (N·m)"]
+    figure = _new_figure(f"{scenario_title}: commands", 10.0, 2.6 * len(labels) + 1.0)
+    axes = _time_axes(figure, logs, labels)
+    for log, colour in zip(logs, colours, strict=True):
+        _plot_columns(axes[0], log.t_s, log.thrust_N, colour, log.name)
+        if with_body and log.tau_B_Nm is not None:
+            _plot_columns(axes[1], log.t_s, log.tau_B_Nm, colour, log.name)
+        _plot_columns(axes[-1], log.t_s, log.tau_eta_Nm, colour, log.name)
     _figure_legend(figure)
     return figure
 

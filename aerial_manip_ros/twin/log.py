@@ -37,6 +37,8 @@ class CaseLog:
     joint_limits_rad: np.ndarray  # (n, 2) [lower, upper]; NaN where a joint has no limit
     takeoff_end_s: float
     obstacles: list[ObstacleLog] = field(default_factory=list)
+    euler_d_rad: np.ndarray | None = None  # (N, 3) attitude setpoint (phi_d, theta_d, psi_d)
+    tau_B_Nm: np.ndarray | None = None  # (N, 3) body torque command of the inner loop
     estimates: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (N,) or (N, k)
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
@@ -44,9 +46,9 @@ class CaseLog:
     def __post_init__(self) -> None:
         n = self.t_s.shape[0]
         for key in ("p_W_E", "p_W_Ed", "p_W_B", "p_W_Bd", "euler_zxy_rad", "eta_rad",
-                    "eta_d_rad", "thrust_N", "tau_eta_Nm"):
+                    "eta_d_rad", "thrust_N", "tau_eta_Nm", "euler_d_rad", "tau_B_Nm"):
             value = getattr(self, key)
-            if value.shape[0] != n:
+            if value is not None and value.shape[0] != n:
                 raise ValueError(f"CaseLog.{key} has {value.shape[0]} samples, t_s has {n}")
         for key, value in self.estimates.items():
             if value.shape[0] != n:

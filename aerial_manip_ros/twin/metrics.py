@@ -62,6 +62,9 @@ def case_metrics(log: CaseLog) -> dict[str, Any]:
     distance r), both None without obstacles; ``joints_within_limits_fraction`` (after take-off,
     share of samples where every limited joint is inside its limits, Fig. 5) and
     ``joint_excursion_rad`` (after take-off, per joint, the largest distance outside its limits);
+    ``peak_thrust_N`` (largest thrust command), ``peak_joint_torque_Nm`` (per joint, largest
+    |τ_η| command) and ``peak_body_torque_Nm`` (per body axis, largest |τ| command of the inner
+    loop; None when the log has none), over the whole case;
     ``estimates_final`` (last sample of each adaptive estimate, float or list); ``sim_time_s``,
     ``wall_time_s`` and ``real_time_factor`` (sim/wall, None when the wall time is 0).
 
@@ -99,6 +102,10 @@ def case_metrics(log: CaseLog) -> dict[str, Any]:
         "min_obstacle_clearance_m": _optional_float(min_clearance_m),
         "joints_within_limits_fraction": float(np.mean(np.all(violation_rad == 0.0, axis=1))),
         "joint_excursion_rad": violation_rad.max(axis=0).tolist(),
+        "peak_thrust_N": float(log.thrust_N.max()),
+        "peak_joint_torque_Nm": np.abs(log.tau_eta_Nm).max(axis=0).tolist(),
+        "peak_body_torque_Nm": (None if log.tau_B_Nm is None
+                                else np.abs(log.tau_B_Nm).max(axis=0).tolist()),
         "estimates_final": {key: np.asarray(value[-1], dtype=float).tolist()
                             for key, value in log.estimates.items()},
         "sim_time_s": float(log.sim_time_s),

@@ -107,11 +107,13 @@ class TwinPlant:
         model = self.model
 
         self._base_id = model.body("base").id
-        robot_bodies = np.flatnonzero(model.body_rootid == self._base_id)
-        model.body_mass[robot_bodies] *= mass_scale
-        model.body_inertia[robot_bodies] *= inertia_scale
+        self._payload_id = model.body("payload").id
+        self._robot_bodies = np.flatnonzero(model.body_rootid == self._base_id)
+        model.body_mass[self._robot_bodies] *= mass_scale
+        model.body_inertia[self._robot_bodies] *= inertia_scale
         mujoco.mj_setConst(model, self.data)
-        self._total_mass_kg = float(model.body_mass[robot_bodies].sum())
+        self._total_mass_kg = float(model.body_mass[self._robot_bodies].sum())
+        self._base_force_W = self.data.xfrc_applied[self._base_id, :3]
 
         base_joint = model.joint("base")
         if base_joint.type[0] != mujoco.mjtJoint.mjJNT_FREE:
@@ -218,6 +220,22 @@ class TwinPlant:
         for (actuator, lo, hi), value in zip(ranges, values, strict=True):
             ctrl[actuator] = lo if value < lo else hi if value > hi else value
 
+    def set_base_force_W(self, force_W_N) -> None:
+        """Apply the external force ``force_W_N`` (N, in W) at the base's centre of mass (wind),
+        held until set again; :meth:`place` and :meth:`reset` clear it."""
+        self._base_force_W[:] = _finite_vector("force_W_N", force_W_N, 3)
+
+    def set_payload_mass(self, mass_kg: float) -> None:
+        """Make the point mass held at the end-effector (body ``payload``, at site ``ee``)
+        ``mass_kg`` (kg, ≥ 0, not scaled by ``mass_scale``; kept by :meth:`place` and
+        :meth:`reset`); the model's derived constants are recomputed, the state is untouched."""
+        if not (_is_real(mass_kg) and math.isfinite(mass_kg) and mass_kg >= 0):
+            raise ValueError(f"mass_kg must be a finite number >= 0 (got {mass_kg!r})")
+        model = self.model
+        self._total_mass_kg += float(mass_kg) - float(model.body_mass[self._payload_id])
+        model.body_mass[self._payload_id] = mass_kg
+        mujoco.mj_setConst(model, mujoco.MjData(model))  # scratch data: self.data keeps its state
+
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of :attr:`timestep_s` with the current controls.
 
@@ -233,9 +251,8 @@ class TwinPlant:
             warnings = [f"{mujoco.mjtWarning(i).name} x{c}" for i, c in enumerate(counts) if c]
             raise RuntimeError(
                 f"MuJoCo warning within the last {n} step(s), state possibly reset: {warnings}")
-        qpos, qvel = self._qpos, self._qvel
-        if (np.count_nonzero(np.isfinite(qpos)) != qpos.size
-                or np.count_nonzero(np.isfinite(qvel)) != qvel.size):
+        # a NaN or an infinity anywhere makes the sums non-finite
+        if not (math.isfinite(self._qpos.sum()) and math.isfinite(self._qvel.sum())):
             raise RuntimeError(f"non-finite state at t = {self.data.time:.4f} s")
 
     def state(self) -> PlantState:
@@ -247,19 +264,20 @@ class TwinPlant:
         (mj_step leaves them one step behind qpos)."""
         mujoco.mj_kinematics(self.model, data)
         qb, vb = self._q_base, self._v_base
+        qpos, qvel = data.qpos.copy(), data.qvel.copy()  # the fields are slices of these copies
         return PlantState(
             t_s=float(data.time),
-            p_W_B=data.qpos[qb:qb + 3].copy(),
-            quat_W_B_wxyz=data.qpos[qb + 3:qb + 7].copy(),
-            v_W_B=data.qvel[vb:vb + 3].copy(),
-            omega_B=data.qvel[vb + 3:vb + 6].copy(),
-            eta_rad=data.qpos[self._q_eta].copy(),
-            eta_dot_rad_s=data.qvel[self._v_eta].copy(),
+            p_W_B=qpos[qb:qb + 3],
+            quat_W_B_wxyz=qpos[qb + 3:qb + 7],
+            v_W_B=qvel[vb:vb + 3],
+            omega_B=qvel[vb + 3:vb + 6],
+            eta_rad=qpos[self._q_eta],
+            eta_dot_rad_s=qvel[self._v_eta],
             p_W_E=data.site_xpos[self._ee_site].copy(),
         )
 
     def total_mass_kg(self) -> float:
-        """Mass of base and arm, kg (after ``mass_scale``)."""
+        """Mass of base, arm (after ``mass_scale``) and payload, kg."""
         return self._total_mass_kg
 
     def base_inertia_kgm2(self) -> np.ndarray:

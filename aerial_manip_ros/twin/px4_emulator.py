@@ -23,9 +23,10 @@ wire agree by construction:
   MAV_RESULT_TEMPORARILY_REJECTED (as PX4's commander does) after a STATUSTEXT with the reason;
   other commands answer UNSUPPORTED.
 - SET_ATTITUDE_TARGET (q NED→FRD, normalized thrust; body rates ignored): tracked in OFFBOARD
-  when armed by PX4's attitude and rate controllers (:mod:`aerial_manip_ros.core.px4_control`); the normalized thrust
-  becomes newtons through the TRUE thrust curve of this vehicle, which differs on purpose from
-  the ground station's default :class:`~aerial_manip_ros.core.thrust_model.ThrustModelConfig`.
+  when armed by PX4's attitude and rate controllers (:mod:`aerial_manip_ros.core.px4_control`);
+  the normalized thrust becomes newtons through the TRUE thrust curve of this vehicle, which
+  differs on purpose from the ground station's default
+  :class:`~aerial_manip_ros.core.thrust_model.ThrustModelConfig`.
   In any other mode a setpoint only keeps the offboard signal alive (PX4's mavlink_receiver
   publishes it as offboard_control_mode, the attitude setpoint only in OFFBOARD): counted as
   ``setpoints_ignored``, never flown. Per sender, :meth:`Px4Emulator.status` counts the

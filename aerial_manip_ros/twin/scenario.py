@@ -5,9 +5,11 @@ name: example1_jal            # the output folder
 title: "Example 1: ..."       # figure titles
 description: "..."
 rig: {...}                    # RigConfig          (aerial_manip_ros.core.rig)
-controller: {...}             # ControllerConfig   (nsb, uav, attitude, arm)
+controller: {...}             # ControllerConfig   (scheme, inner loop and their sections)
 mission: {...}                # MissionConfig      (take-off, C path)
-plant: {...}                  # PlantConfig        (the twin: start pose, true-parameter scales)
+plant: {...}                  # CasePlantConfig    (the twin: start pose, true-parameter scales,
+                              #                     payload, wind)
+measurement: {...}            # MeasurementConfig  (MOCAP noise and latency, attitude bias)
 rates: {...}                  # RatesConfig
 cases:
   - name: without_jal
@@ -29,22 +31,44 @@ import yaml
 
 from ..core.arm_control import ArmControlConfig
 from ..core.attitude_control import AttitudeControlConfig
+from ..core.baseline import BaselineConfig
 from ..core.errors import ConfigError
 from ..core.nsb import NsbConfig
 from ..core.params import load, merge, param, require, section
+from ..core.px4_control import Px4AttitudeGains
 from ..core.rig import RigConfig
 from ..core.trajectory import MissionConfig
 from ..core.uav_control import UavControlConfig
+from .disturbances import PayloadConfig, WindConfig
+from .measurement import MeasurementConfig
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """All controller sections."""
+    """The control scheme, its inner attitude loop and all controller sections."""
 
+    scheme: str = param("paper", choices=("paper", "baseline"),
+                        description="paper: NSB reference + adaptive backstepping position "
+                                    "loop (nsb, uav); baseline: resolved-rate IK + PX4-style "
+                                    "cascaded position loop (baseline)")
+    inner_loop: str | None = param(None, choices=("paper", "px4"),
+                                   description="attitude loop: paper (the adaptive torque law, "
+                                               "attitude) or px4 (PX4's attitude P + rate "
+                                               "PID, px4_attitude); null: paper for scheme "
+                                               "paper, px4 for baseline")
     nsb: NsbConfig = section(NsbConfig)
     uav: UavControlConfig = section(UavControlConfig)
     attitude: AttitudeControlConfig = section(AttitudeControlConfig)
+    px4_attitude: Px4AttitudeGains = section(Px4AttitudeGains)
     arm: ArmControlConfig = section(ArmControlConfig)
+    baseline: BaselineConfig = section(BaselineConfig)
+
+    @property
+    def attitude_loop(self) -> str:
+        """The inner loop that flies: ``inner_loop``, or the scheme's default."""
+        if self.inner_loop is not None:
+            return self.inner_loop
+        return "px4" if self.scheme == "baseline" else "paper"
 
 
 @dataclass(frozen=True)
@@ -60,6 +84,14 @@ class PlantConfig:
     initial_eta_rad: tuple[float, ...] = param((0.0, 0.5, 1.0), units="rad",
                                                description="initial joint angles")
     on_ground: bool = param(True, description="start resting on the landing gear")
+
+
+@dataclass(frozen=True)
+class CasePlantConfig(PlantConfig):
+    """The lockstep plant of a case: :class:`PlantConfig` and its disturbances."""
+
+    payload: PayloadConfig = section(PayloadConfig)
+    wind: WindConfig = section(WindConfig)
 
 
 @dataclass(frozen=True)
@@ -90,7 +122,8 @@ class CaseConfig:
     rig: RigConfig = section(RigConfig)
     controller: ControllerConfig = section(ControllerConfig)
     mission: MissionConfig = section(MissionConfig)
-    plant: PlantConfig = section(PlantConfig)
+    plant: CasePlantConfig = section(CasePlantConfig)
+    measurement: MeasurementConfig = section(MeasurementConfig)
     rates: RatesConfig = section(RatesConfig)
 
     def __post_init__(self) -> None:

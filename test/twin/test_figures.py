@@ -14,14 +14,18 @@ from aerial_manip_ros.twin.figures import _references, write_figures
 from aerial_manip_ros.twin.log import CaseLog, ObstacleLog
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-ALL_FIGURES = {"ee_trajectory.png", "uav_trajectory.png", "joint_angles.png",
-               "obstacle_distance.png", "ee_error.png", "rmse.png", "estimates.png"}
+ALL_FIGURES = {"ee_trajectory.png", "ee_position.png", "uav_trajectory.png",
+               "uav_position.png", "uav_error.png", "joint_angles.png", "joint_error.png",
+               "obstacle_distance.png", "ee_error.png", "rmse.png", "attitude.png",
+               "commands.png", "estimates.png"}
+OPTIONAL = {"obstacle_distance.png", "estimates.png", "attitude.png"}  # need data in the log
 OBSTACLE = ObstacleLog(center_W_m=(0.0, 1.2, 1.2), activation_distance_m=0.9,
                        safety_distance_m=0.6)
 
 
 def _scenario(with_obstacles: bool, with_estimates: bool) -> list[CaseLog]:
-    """Two cases flying the same EE path; the second one's UAV (and NSB reference) moves away."""
+    """Two cases flying the same EE path; the second one's UAV (and NSB reference) moves away.
+    ``with_estimates`` also logs the attitude setpoint and the body torques."""
     logs = []
     for k, name in enumerate(("without subtask", "with subtask")):
         base = make_log(name)
@@ -37,7 +41,9 @@ def _scenario(with_obstacles: bool, with_estimates: bool) -> list[CaseLog]:
             eta_rad=np.column_stack([np.sin(0.3 * base.t_s + j) for j in range(3)]),
             joint_limits_rad=np.array([[np.nan, np.nan], [-0.5, 0.5], [-0.8, np.nan]]),
             obstacles=[OBSTACLE] if with_obstacles else [],
-            estimates=estimates))
+            estimates=estimates,
+            euler_d_rad=np.full((n, 3), 0.01) if with_estimates else None,
+            tau_B_Nm=np.outer(np.sin(base.t_s), [0.1, -0.1, 0.02]) if with_estimates else None))
     return logs
 
 
@@ -67,7 +73,7 @@ def test_all_figures_are_written_with_obstacles(full_scenario_dir) -> None:
 def test_obstacle_and_estimate_figures_absent_without_data(tmp_path) -> None:
     out_dir = tmp_path / "created_on_demand"
     paths = write_figures(out_dir, "Example 1 (JAL)", _scenario(False, False))
-    _assert_pngs(paths, out_dir, ALL_FIGURES - {"obstacle_distance.png", "estimates.png"})
+    _assert_pngs(paths, out_dir, ALL_FIGURES - OPTIONAL)
 
 
 def test_no_figure_stays_alive_after_a_call(tmp_path) -> None:

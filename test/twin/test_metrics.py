@@ -142,7 +142,8 @@ def test_estimates_final_sample_and_plain_json_types() -> None:
     assert set(m) == {
         "name", "ee_rmse_m", "ee_rmse_after_takeoff_m", "ee_max_error_m", "ee_rmse_axis_m",
         "uav_rmse_m", "min_obstacle_distance_m", "min_obstacle_clearance_m",
-        "joints_within_limits_fraction", "joint_excursion_rad", "estimates_final",
+        "joints_within_limits_fraction", "joint_excursion_rad", "peak_thrust_N",
+        "peak_joint_torque_Nm", "peak_body_torque_Nm", "estimates_final",
         "sim_time_s", "wall_time_s", "real_time_factor"}
 
 
@@ -209,3 +210,19 @@ def test_write_metrics_interrupted_before_replace_leaves_old_file_and_no_temp(
 def test_write_metrics_rejects_reserved_extra_keys(tmp_path) -> None:
     with pytest.raises(ValueError, match="reserved"):
         write_metrics(tmp_path / "metrics.json", "JAL", [], extra={"cases": []})
+
+
+def test_peaks_of_the_commands_are_their_largest_magnitudes() -> None:
+    n = 120
+    thrust_N = np.full(n, 31.4)
+    thrust_N[7] = 44.0  # during take-off: peaks count the whole case
+    tau_eta_Nm = np.zeros((n, 3))
+    tau_eta_Nm[50] = [0.1, -0.9, 0.3]
+    tau_eta_Nm[60] = [-0.4, 0.2, 0.0]
+    tau_B_Nm = np.zeros((n, 3))
+    tau_B_Nm[90] = [0.0, 0.0, -0.05]
+    m = case_metrics(make_log(thrust_N=thrust_N, tau_eta_Nm=tau_eta_Nm, tau_B_Nm=tau_B_Nm))
+    assert m["peak_thrust_N"] == 44.0
+    assert m["peak_joint_torque_Nm"] == [0.4, 0.9, 0.3]
+    assert m["peak_body_torque_Nm"] == [0.0, 0.0, 0.05]
+    assert case_metrics(make_log())["peak_body_torque_Nm"] is None

@@ -14,7 +14,9 @@
   Masses: base 2.7 kg, arm 0.5 kg (0.17 + 0.17 + 0.16). Each link is an XM430 (82 g,
   28.5 x 46.5 x 34 mm) at its distal joint (link3: at the gripper) plus a 3D-printed bar
   (0.13 x 0.03 x 0.02 m); the inertials below are computed from that model. Geoms carry
-  no mass (inertiafromgeom="false"): every body has an explicit inertial.
+  no mass (inertiafromgeom="false"): every body has an explicit inertial. Body `payload`, at the
+  `ee` site, is a point mass of 0 kg that the twin sets when the end-effector picks a payload up
+  (TwinPlant.set_payload_mass).
 
   Collision: only the four feet collide, and only with the scene's floor (feet have contype 0,
   conaffinity 1; the floor has the default contype 1). Everything else is visual.
@@ -137,6 +139,10 @@
             <geom name="gripper" class="visual" type="box" size="0.02 0.02 0.012" pos="0 0 -0.12"
                 material="gripper"/>
             <site name="ee" pos="0 0 -0.13"/>
+            <!-- a payload held at the end-effector: a point mass, 0 kg until the twin sets it -->
+            <body name="payload" pos="0 0 -0.13">
+              <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>
+            </body>
           </body>
         </body>
       </body>
