@@ -64,12 +64,21 @@ class MeasurementConfig:
 
 @dataclass(frozen=True)
 class Measured:
-    """What the position loop and the NSB reference see: q = [p, Θ, η], its rate, and v."""
+    """What the position loop and the NSB reference see: q = [p, Θ, η], its rate, and v, of
+    the MOCAP sample captured at ``stamp_s`` (s, simulated time), with its attitude also as the
+    quaternion of B in W (w first). It is the odometry the core's :func:`~aerial_manip_ros.
+    core.loops.uav_tick` takes."""
 
     q: np.ndarray
     v_W_B: np.ndarray
     euler_rate: np.ndarray
     eta_dot: np.ndarray
+    stamp_s: float
+    quat_W_B_wxyz: np.ndarray
+
+    @property
+    def p_W_B(self) -> np.ndarray:
+        return self.q[:3]
 
 
 @dataclass(frozen=True)
@@ -83,12 +92,13 @@ class AttitudeEstimate:
     omega_B_rad_s: np.ndarray
 
 
-def measure(state: PlantState) -> Measured:
-    """The true generalized coordinates of a plant state (Euler z-x-y, Θ̇ from ω_B)."""
+def measure(state: PlantState, stamp_s: float = 0.0) -> Measured:
+    """The true generalized coordinates of a plant state (Euler z-x-y, Θ̇ from ω_B), stamped
+    ``stamp_s``."""
     euler = R_to_euler_zxy(quat_to_R(state.quat_W_B_wxyz))
     euler_rate = euler_zxy_rates_from_body(euler[0], euler[1], state.omega_B)
     return Measured(np.concatenate([state.p_W_B, euler, state.eta_rad]), state.v_W_B,
-                    euler_rate, state.eta_dot_rad_s)
+                    euler_rate, state.eta_dot_rad_s, stamp_s, state.quat_W_B_wxyz)
 
 
 def rotation_of(rotvec: np.ndarray) -> np.ndarray:
@@ -142,10 +152,12 @@ class LockstepSensors:
         if not due:
             return None
         if self._filter is None:
-            _, _, p, R, truth = due[-1]
+            _, k_capture, p, R, truth = due[-1]
             euler_true = R_to_euler_zxy(quat_to_R(truth.quat_W_B_wxyz))
             euler_rate = euler_zxy_rates_from_body(euler_true[0], euler_true[1], truth.omega_B)
             pose, v = np.concatenate([p, R_to_euler_zxy(R)]), truth.v_W_B
+            stamp_s = k_capture * self._dt_s
+            quat = truth.quat_W_B_wxyz if self.config.noise_attitude_rad == 0.0 else R_to_quat(R)
         else:
             for _, k_capture, p, R, _ in due:
                 self._filter.update(k_capture * self._dt_s, p, R_to_quat(R))
@@ -153,8 +165,9 @@ class LockstepSensors:
             euler = R_to_euler_zxy(quat_to_R(estimate.quat_W_B_wxyz))
             euler_rate = euler_zxy_rates_from_body(euler[0], euler[1], estimate.omega_B)
             pose, v = np.concatenate([estimate.p_W_B, euler]), estimate.v_W_B
+            stamp_s, quat = estimate.stamp_s, estimate.quat_W_B_wxyz
         return Measured(np.concatenate([pose, encoders.eta_rad]), v, euler_rate,
-                        encoders.eta_dot_rad_s)
+                        encoders.eta_dot_rad_s, stamp_s, quat)
 
     def attitude(self, state: PlantState) -> AttitudeEstimate:
         """The inner loop's attitude estimate of ``state``: truth plus the roll/pitch bias."""

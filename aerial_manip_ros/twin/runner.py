@@ -6,7 +6,9 @@ later) → reference (NSB, or the baseline's resolved-rate IK), position loop an
 loop (200 Hz; the attitude loop reads the plant's attitude fresh, with its estimate's bias, as
 PX4 reads its IMU and EKF) → arm loop (100 Hz, reading the joint encoders) → log (50 Hz); MuJoCo
 then steps to the next such event in one call. Every loop due at a step reads the same plant
-state, taken once.
+state, taken once. The position and arm loops are the core's ticks (:mod:`..core.loops`), the
+functions the nodes run: the position loop predicts the newest MOCAP sample to now as the UAV
+controller node does.
 
 ``controller.scheme`` picks the reference and position loop (``paper``: NsbGenerator and
 UavPositionController; ``baseline``: ResolvedRateReference and CascadedPositionController),
@@ -19,12 +21,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.arm_control import ArmController
 from ..core.attitude_control import AttitudeController
 from ..core.baseline import CascadedPositionController, ResolvedRateReference
+from ..core.loops import arm_tick, uav_tick
 from ..core.nsb import NsbGenerator, NsbReference
 from ..core.px4_control import Px4AttitudeController
 from ..core.rig import RigModel
@@ -85,6 +89,26 @@ class Controllers:
         return {**self.uav.estimates(), **attitude, **self.arm.estimates()}
 
 
+@dataclass(frozen=True)
+class LoopReference:
+    """An NSB (or baseline) reference as the core's loop ticks take it (:mod:`..core.loops`),
+    stamped when it was generated: in lockstep it is never stale."""
+
+    stamp_s: float
+    p_W: np.ndarray
+    v_W: np.ndarray
+    a_W: np.ndarray
+    psi: float
+    eta: np.ndarray
+    eta_dot: np.ndarray
+    eta_ddot: np.ndarray
+
+    @classmethod
+    def of(cls, t_s: float, ref: NsbReference) -> LoopReference:
+        return cls(t_s, ref.p_W_Bd, ref.v_W_Bd, ref.a_W_Bd, ref.psi_d, ref.eta_d,
+                   ref.eta_dot_d, ref.eta_ddot_d)
+
+
 class CaseDiverged(RuntimeError):
     """The flight left the envelope (crash, flip, non-finite state)."""
 
@@ -142,16 +166,16 @@ def run_case(case: Case, progress: Callable[[float], None] | None = None,
             state = state or plant.state()
             p_ed, v_ed, _ = mission.sample(t)
             ref = ctl.nsb.step(dt_uav, meas.q, p_ed, v_ed)
-            cmd = ctl.uav.step(dt_uav, meas.q[:3], meas.v_W_B, meas.q[3:6], ref.p_W_Bd,
-                               ref.v_W_Bd, ref.a_W_Bd, ref.psi_d)
+            cmd = uav_tick(ctl.uav, dt_uav, t, meas, LoopReference.of(t, ref), math.inf,
+                           meas.q[3:6]).command
             tau_B = ctl.attitude_torque(dt_uav, sensors.attitude(state), cmd, ref)
             thrust = cmd.thrust_N
             euler_d = np.array([cmd.roll_d, cmd.pitch_d, ref.psi_d])
             plant.set_wrench(thrust, tau_B)
         if k % arm_every == 0 and ref is not None:
             state = state or plant.state()
-            tau_eta = ctl.arm.step(dt_arm, state.eta_rad, state.eta_dot_rad_s, ref.eta_d,
-                                   ref.eta_dot_d, ref.eta_ddot_d)
+            tau_eta = arm_tick(ctl.arm, dt_arm, t, state.eta_rad, state.eta_dot_rad_s,
+                               LoopReference.of(t, ref), math.inf, None).tau_Nm
             plant.set_joint_torques(tau_eta)
         if k == next_log:
             next_log = next(log_ticks)
