@@ -61,13 +61,11 @@ test-fast: $(STAMP)
 faults: $(STAMP)
 	$(VENV)/bin/aerial-manip-faults --out $(RESULTS)/faults $(FAULTS_ARGS)
 
+# Every benchmark and the twin sweeps in one run: results/bench/results.json, doc/benchmarks.md
+# (the table, timings also as ratios to a reference workload of the same run) and its plots;
+# a verdict at the end (exit 1 if a part failed). BENCH_ARGS=--quick: the reduced grid.
 bench: $(STAMP)
-	$(PY) bench/bench_control_step.py
-	$(PY) bench/bench_lockstep.py
-	$(PY) bench/bench_px4_link.py
-	$(PY) bench/bench_xm430_cycle.py
-	$(PY) bench/bench_cdr.py
-	$(PY) bench/bench_graph.py
+	$(PY) bench/suite.py $(BENCH_ARGS)
 
 colcon-check: $(STAMP)
 	VENV=$(abspath $(VENV)) bash .ci/colcon_check.sh

@@ -12,6 +12,7 @@ import argparse
 import timeit
 
 import numpy as np
+from benchjson import add_json_argument, write_json
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
@@ -81,15 +82,29 @@ def cases() -> list[tuple[str, object, object]]:
     ]
 
 
+def measure(number: int = 2000) -> dict[str, float]:
+    """µs per call of each message's rclpy way and cdr way, and their ratio."""
+    out = {}
+    for name, with_rclpy, with_cdr in cases():
+        key = name.replace("  ", " ").replace(" ", "_")
+        t_rclpy, t_cdr = (1e6 * min(timeit.repeat(f, number=number, repeat=5)) / number
+                          for f in (with_rclpy, with_cdr))
+        out.update({f"{key}_rclpy_us": t_rclpy, f"{key}_cdr_us": t_cdr,
+                    f"{key}_rclpy_over_cdr": t_rclpy / t_cdr})
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--number", type=int, default=2000, help="calls per run")
-    number = parser.parse_args().number
+    add_json_argument(parser)
+    args = parser.parse_args()
+    r = measure(args.number)
     print(f"{'message':30s} {'rclpy µs':>9s} {'cdr µs':>8s} {'ratio':>6s}")
-    for name, with_rclpy, with_cdr in cases():
-        t_rclpy, t_cdr = (1e6 * min(timeit.repeat(f, number=number, repeat=5)) / number
-                          for f in (with_rclpy, with_cdr))
-        print(f"{name:30s} {t_rclpy:9.1f} {t_cdr:8.1f} {t_rclpy / t_cdr:6.1f}")
+    for key in (k.removesuffix("_cdr_us") for k in r if k.endswith("_cdr_us")):
+        print(f"{key.replace('_', ' '):30s} {r[f'{key}_rclpy_us']:9.1f} {r[f'{key}_cdr_us']:8.1f}"
+              f" {r[f'{key}_rclpy_over_cdr']:6.1f}")
+    write_json(args.json, r)
 
 
 if __name__ == "__main__":

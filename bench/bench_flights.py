@@ -19,6 +19,8 @@ import sys
 import time
 from pathlib import Path
 
+from benchjson import add_json_argument, write_json
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -27,6 +29,7 @@ def main() -> int:
     parser.add_argument("--out", default="results/flights", help="a directory per run in it")
     parser.add_argument("--duration", type=float, default=None, help="flight, s (default: "
                                                                      "the bring-up's)")
+    add_json_argument(parser)
     args = parser.parse_args()
     env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.hog else None
@@ -55,6 +58,7 @@ def main() -> int:
             hog.kill()
             hog.wait()
     print(f"{passed}/{args.runs} PASS" + (" (with a one-core CPU hog)" if args.hog else ""))
+    write_json(args.json, {"runs": args.runs, "passed": passed, "hog": float(args.hog)})
     return 0 if passed == args.runs else 1
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import collections
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -31,6 +32,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from benchjson import add_json_argument, write_json
 
 from aerial_manip_ros.nodes.bringup import Monitor, fly, start_recorder
 from aerial_manip_ros.nodes.common import SpinThread, init_process
@@ -119,13 +121,19 @@ def profile(raw: Path, top: int) -> list[tuple[str, float, float]]:
             for f, _ in own.most_common(top)]
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--duration", type=float, default=30.0, help="flight, s")
-    parser.add_argument("--no-profile", action="store_true", help="no py-spy profiles")
-    parser.add_argument("--profile-hz", type=int, default=50, help="py-spy samples per second")
-    parser.add_argument("--top", type=int, default=6, help="functions per node profile")
-    args = parser.parse_args()
+def _key(name: str) -> str:
+    """``name`` ("bench (monitor)") as part of a JSON key ("bench_monitor")."""
+    return re.sub(r"\W+", "_", name).strip("_")
+
+
+def measure(duration_s: float = 30.0, with_profile: bool = True, profile_hz: int = 50,
+            top: int = 6) -> tuple[dict[str, float], dict[str, list[tuple[str, float, float]]]]:
+    """Fly the graph for ``duration_s``; (numbers, the profile of each node process).
+
+    Numbers: ``cpu_<process>_pct`` (% of one core over the flight), ``rig_nodes_cpu_pct``,
+    ``demo_graph_cpu_pct``, ``bare_pair_cpu_pct``, ``setpoint_sample_age_p50_ms`` / ``_p99_ms``
+    and ``rate_<stream>_hz``.
+    """
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     py_spy = shutil.which("py-spy", path=str(Path(sys.executable).parent)) or \
         shutil.which("py-spy")
@@ -149,11 +157,11 @@ def main() -> int:
             procs = {**{n: p.pid for n, p in graph.processes.items()},
                      **{f"bare {r}": p.pid for r, p in bare.items()},
                      "bench (monitor)": os.getpid()}
-            if py_spy and not args.no_profile:
+            if py_spy and with_profile:
                 for name, process in graph.processes.items():
                     spies[name] = subprocess.Popen(
                         [py_spy, "record", "--nonblocking", "--gil", "-r",
-                         str(args.profile_hz), "-f", "raw", "-o", str(out / f"{name}.prof"),
+                         str(profile_hz), "-f", "raw", "-o", str(out / f"{name}.prof"),
                          "-p", str(process.pid)],
                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             flight = {}
@@ -162,7 +170,7 @@ def main() -> int:
                 flight["cpu0"] = {n: cpu_seconds(pid) for n, pid in procs.items()}
                 flight["t0"] = time.monotonic()
 
-            result = fly(graph, monitor, args.duration, 0.15, 0.3,
+            result = fly(graph, monitor, duration_s, 0.15, 0.3,
                          progress=lambda *a, **k: None, on_start=measure_from_here)
             span = time.monotonic() - flight["t0"]
             cpu = {n: 100 * (cpu_seconds(pid) - flight["cpu0"][n]) / span
@@ -171,7 +179,7 @@ def main() -> int:
                 spy.send_signal(signal.SIGINT)
             for spy in spies.values():
                 spy.wait(30)
-            profiles = {n: profile(out / f"{n}.prof", args.top) for n in spies
+            profiles = {n: profile(out / f"{n}.prof", top) for n in spies
                         if (out / f"{n}.prof").exists()}
         finally:
             for process in [*bare.values(), *spies.values()]:
@@ -183,26 +191,48 @@ def main() -> int:
             graph.stop()
             rclpy.try_shutdown()
     rig = sum(cpu[n] for n in RIG_NODES)
-    demo = rig + cpu["twin"] + cpu["recorder"]
-    bare_pct = cpu["bare publisher"] + cpu["bare subscriber"]
+    ages = result["setpoint_sample_age_ms"]
+    numbers = {f"cpu_{_key(name)}_pct": pct for name, pct in cpu.items()}
+    numbers.update({
+        "duration_s": duration_s, "cores": float(os.cpu_count() or 0),
+        "rig_nodes_cpu_pct": rig, "demo_graph_cpu_pct": rig + cpu["twin"] + cpu["recorder"],
+        "bare_pair_cpu_pct": cpu["bare publisher"] + cpu["bare subscriber"],
+        "setpoint_sample_age_p50_ms": ages.get("p50", float("nan")),
+        "setpoint_sample_age_p99_ms": ages.get("p99", float("nan")),
+        **{f"rate_{_key(k)}_hz": v for k, v in result["rates_hz"].items()}})
+    return numbers, profiles
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=30.0, help="flight, s")
+    parser.add_argument("--no-profile", action="store_true", help="no py-spy profiles")
+    parser.add_argument("--profile-hz", type=int, default=50, help="py-spy samples per second")
+    parser.add_argument("--top", type=int, default=6, help="functions per node profile")
+    add_json_argument(parser)
+    args = parser.parse_args()
+    r, profiles = measure(args.duration, not args.no_profile, args.profile_hz, args.top)
     print(f"flight of {args.duration:.0f} s on {os.cpu_count()} cores")
     print("CPU over the flight (% of one core):")
-    for name, pct in cpu.items():
-        print(f"  {name:18s} {pct:5.1f}")
-    print(f"  four rig nodes     {rig:5.1f}  (aim ≤ {AIM_RIG_PCT:.0f})")
-    print(f"  demo graph         {demo:5.1f}  (twin + rig nodes + recorder; aim ≤ "
-          f"{AIM_GRAPH_PCT:.0f})")
-    print(f"  bare rclpy pair    {bare_pct:5.1f}  (the rig nodes' message load, "
+    for key, pct in r.items():
+        if key.startswith("cpu_"):
+            print(f"  {key.removeprefix('cpu_').removesuffix('_pct').replace('_', ' '):18s} "
+                  f"{pct:5.1f}")
+    print(f"  four rig nodes     {r['rig_nodes_cpu_pct']:5.1f}  (aim ≤ {AIM_RIG_PCT:.0f})")
+    print(f"  demo graph         {r['demo_graph_cpu_pct']:5.1f}  (twin + rig nodes + recorder; "
+          f"aim ≤ {AIM_GRAPH_PCT:.0f})")
+    print(f"  bare rclpy pair    {r['bare_pair_cpu_pct']:5.1f}  (the rig nodes' message load, "
           "callbacks doing nothing)")
-    ages = result["setpoint_sample_age_ms"]
-    print(f"MOCAP sample age at the setpoint's send: p50 {ages.get('p50', float('nan')):.1f} ms,"
-          f" p99 {ages.get('p99', float('nan')):.1f} ms")
-    print("rates over the flight: " + ", ".join(f"{k} {v:.1f} Hz"
-                                               for k, v in result["rates_hz"].items()))
+    print(f"MOCAP sample age at the setpoint's send: p50 {r['setpoint_sample_age_p50_ms']:.1f} ms,"
+          f" p99 {r['setpoint_sample_age_p99_ms']:.1f} ms")
+    print("rates over the flight: " + ", ".join(
+        f"{k.removeprefix('rate_').removesuffix('_hz').replace('_', ' ')} {v:.1f} Hz"
+        for k, v in r.items() if k.startswith("rate_")))
     for name, rows in profiles.items():
         print(f"where {name}'s time goes (py-spy, % of its samples: inclusive / self):")
         for function, incl, own in rows:
             print(f"  {incl:5.1f} / {own:5.1f}  {function}")
+    write_json(args.json, r)
     return 0
 
 

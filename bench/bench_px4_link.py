@@ -17,6 +17,7 @@ import socket
 import time
 
 import numpy as np
+from benchjson import add_json_argument, write_json
 
 from aerial_manip_ros.drivers.mavlink_util import mavlink, mavutil
 from aerial_manip_ros.drivers.px4_link import Px4Link, Px4LinkConfig
@@ -28,14 +29,6 @@ def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def period_stats(stamps_s: np.ndarray, duration_s: float) -> str:
-    periods_ms = np.diff(stamps_s) * 1e3
-    rate = (len(stamps_s) - 1) / (stamps_s[-1] - stamps_s[0])
-    return (f"{rate:8.2f} Hz ({(rate / RATE_HZ - 1) * 100:+.2f} %), period p50 "
-            f"{np.percentile(periods_ms, 50):.3f} ms, p99 {np.percentile(periods_ms, 99):.3f} ms, "
-            f"max {periods_ms.max():.3f} ms over {duration_s:.0f} s")
 
 
 def receiver(port: int, duration_s: float, out) -> None:
@@ -121,22 +114,44 @@ def setpoint_cost_us(n: int = 20000) -> tuple[float, float]:
     return float(np.median(convert) * 1e6), float(np.median(send) * 1e6)
 
 
+def stream_stats(stamps_s: np.ndarray, prefix: str) -> dict[str, float]:
+    """Rate (Hz, and its error in %) and period percentiles (ms) of a stream of stamps."""
+    periods_ms = np.diff(stamps_s) * 1e3
+    rate_hz = (len(stamps_s) - 1) / (stamps_s[-1] - stamps_s[0])
+    return {f"{prefix}_rate_hz": rate_hz, f"{prefix}_rate_error_pct": (rate_hz / RATE_HZ - 1) * 100,
+            f"{prefix}_period_p50_ms": float(np.percentile(periods_ms, 50)),
+            f"{prefix}_period_p99_ms": float(np.percentile(periods_ms, 99)),
+            f"{prefix}_period_max_ms": float(periods_ms.max())}
+
+
+def measure(duration_s: float) -> dict[str, float]:
+    """The link's stream and the bare loop's (:func:`stream_stats`), their p99 period ratio,
+    and the cost of one setpoint."""
+    link = stream_stats(measure_link(duration_s), "link")
+    bare = stream_stats(measure_bare_loop(duration_s), "bare")
+    convert_us, send_us = setpoint_cost_us()
+    return {**link, **bare, "duration_s": duration_s,
+            "p99_link_over_bare": link["link_period_p99_ms"] / bare["bare_period_p99_ms"],
+            "setpoint_conversion_us": convert_us, "setpoint_encode_send_us": send_us}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per measurement")
+    add_json_argument(parser)
     args = parser.parse_args()
-    link = measure_link(args.duration)
-    bare = measure_bare_loop(args.duration)
-    p99_link = np.percentile(np.diff(link), 99)
-    p99_bare = np.percentile(np.diff(bare), 99)
-    print(f"link at the receiver:     {period_stats(link, args.duration)}")
-    print(f"bare deadline sleep loop: {period_stats(bare, args.duration)}")
-    rate = (len(link) - 1) / (link[-1] - link[0])
-    print(f"p99 period link / bare: {p99_link / p99_bare:.2f}x (aim <= 1.2x); rate error "
-          f"{abs(rate / RATE_HZ - 1) * 100:.2f} % (aim <= 0.5 %)")
-    convert, send = setpoint_cost_us()
-    print(f"per setpoint: conversion {convert:.1f} µs, MAVLink encode + send {send:.1f} µs "
-          f"(median)")
+    r = measure(args.duration)
+    for prefix, label in (("link", "link at the receiver:    "),
+                          ("bare", "bare deadline sleep loop:")):
+        print(f"{label} {r[f'{prefix}_rate_hz']:8.2f} Hz ({r[f'{prefix}_rate_error_pct']:+.2f} %),"
+              f" period p50 {r[f'{prefix}_period_p50_ms']:.3f} ms, p99 "
+              f"{r[f'{prefix}_period_p99_ms']:.3f} ms, max {r[f'{prefix}_period_max_ms']:.3f} ms "
+              f"over {args.duration:.0f} s")
+    print(f"p99 period link / bare: {r['p99_link_over_bare']:.2f}x (aim <= 1.2x); rate error "
+          f"{abs(r['link_rate_error_pct']):.2f} % (aim <= 0.5 %)")
+    print(f"per setpoint: conversion {r['setpoint_conversion_us']:.1f} µs, MAVLink encode + send "
+          f"{r['setpoint_encode_send_us']:.1f} µs (median)")
+    write_json(args.json, r)
 
 
 if __name__ == "__main__":
