@@ -4,6 +4,8 @@ generator in a kinematic loop (q ← q_d after every step: perfect tracking)."""
 from __future__ import annotations
 
 import copy
+import dataclasses
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -346,3 +348,233 @@ def test_reset_checks_the_shape_of_q():
     with pytest.raises(ConfigError) as info:
         gen.reset(np.zeros(8))
     assert info.value.key == "q"
+
+
+# --- the null-space limiter (smooth saturation) ------------------------------------------------
+
+def test_null_space_limiter_is_the_tanh_saturation_with_its_direction_kept():
+    """ν_N(capped) = ν_N(uncapped)·tanh(e)/e, e = max(‖ν_p‖/v̄, ‖ν_ψη‖_∞/ω̄), along flights
+    into OA's activation sphere (JAL on too, the limits never reached) for OA gains that put e
+    below and far above 1."""
+    no_step_limit = dict(max_speed_m_s=1e9, max_rate_rad_s=1e9)
+    obstacles = (ObstacleConfig((0.8, 0.0, 1.5), 0.9, 0.3),)  # the UAV enters R from outside
+    target = moving_from(RIG.fk(Q0))
+    seen = []
+    for oa_gain in (0.1, 3.0, 100.0):
+        cfg = nsb_config(jal_gain=0.3, oa_gain=oa_gain, obstacles=obstacles,
+                         null_space_speed_m_s=0.2, null_space_rate_rad_s=0.5, **no_step_limit)
+        free_cfg = dataclasses.replace(cfg, null_space_speed_m_s=1e9, null_space_rate_rad_s=1e9)
+        gen = NsbGenerator(cfg, RIG)
+        gen.reset(Q0)
+        q = Q0.copy()
+        for k in range(100):
+            p_ed, v_ed = target(k * DT_S)
+            raw, _ = null_space_rates(NsbGenerator(free_cfg, RIG).with_state(gen.state()), q,
+                                      p_ed, v_ed)
+            capped, _ = null_space_rates(gen, q, p_ed, v_ed)
+            e = max(np.linalg.norm(raw[:3]) / 0.2, np.abs(raw[3:]).max() / 0.5)
+            np.testing.assert_allclose(capped, raw * np.tanh(e) / e, rtol=1e-7, atol=1e-12)
+            assert np.linalg.norm(capped[:3]) <= 0.2 + 1e-12
+            assert np.abs(capped[3:]).max() <= 0.5 + 1e-12
+            seen.append(e)
+            q = gen.q_d(np.zeros(2))
+    assert min(seen) < 0.3 and max(seen) > 3.0  # below and above the caps
+
+
+def test_k_sub_keeps_its_meaning_below_and_across_the_cap():
+    """Inside R with the default caps, the subtask's UAV speed grows strictly with k_sub over
+    0.1 … 10 and stays below the cap; for small gains it is proportional to k_sub."""
+    o = ObstacleConfig((0.85, 0.0, 1.5), 0.9, 0.6)  # the UAV 5 cm inside R (Example 2's R, r)
+    speeds = []
+    for k_sub in (0.01, 0.1, 0.3, 1.0, 3.0, 10.0):
+        gen = NsbGenerator(nsb_config(oa_gain=k_sub, obstacles=(o,)), RIG)
+        gen.reset(Q0)
+        rates, _ = null_space_rates(gen, Q0, RIG.fk(Q0), np.zeros(3))
+        speeds.append(float(np.linalg.norm(rates[:3])))
+    cap = NsbConfig().null_space_speed_m_s
+    assert all(b > a for a, b in zip(speeds, speeds[1:], strict=False))
+    assert speeds[-1] < cap
+    assert speeds[1] / speeds[0] == pytest.approx(10.0, rel=1e-2)
+
+
+# --- the joint-limit guarantee (SNS) -----------------------------------------------------------
+
+def rig_with_limits(limits) -> RigModel:
+    """The default rig with ``limits`` ((lo, hi) or None per joint)."""
+    cfg = RigConfig()
+    joints = tuple(dataclasses.replace(j, limits_rad=None if lim is None else tuple(lim))
+                   for j, lim in zip(cfg.arm.joints, limits, strict=True))
+    return RigModel(dataclasses.replace(cfg, arm=dataclasses.replace(cfg.arm, joints=joints)))
+
+
+UNLIMITED_RIG = rig_with_limits([None, None, None])
+
+
+def xi_dot_of(ref) -> np.ndarray:
+    return np.concatenate([ref.v_W_Bd, [ref.psi_dot_d], ref.eta_dot_d])
+
+
+def test_far_from_the_limits_the_step_is_bit_identical_to_a_rig_without_limits():
+    """Eqs. (10)–(14) untouched while no limit is crossed: the same references, to the bit
+    (OA on; JAL would read the limits)."""
+    cfg = nsb_config(oa_gain=1.0, obstacles=(OBSTACLE_NEAR_Q0,))
+    a, b = NsbGenerator(cfg, RIG), NsbGenerator(cfg, UNLIMITED_RIG)
+    a.reset(Q0)
+    b.reset(Q0)
+    target = moving_from(RIG.fk(Q0))
+    q = Q0.copy()
+    for k in range(250):  # η₂ reaches its upper limit 2.0 at step 275
+        ra, rb = a.step(DT_S, q, *target(k * DT_S)), b.step(DT_S, q, *target(k * DT_S))
+        for name in ("p_W_Bd", "v_W_Bd", "a_W_Bd", "eta_d", "eta_dot_d", "eta_ddot_d"):
+            np.testing.assert_array_equal(getattr(ra, name), getattr(rb, name))
+        assert (ra.psi_d, ra.psi_dot_d, ra.psi_ddot_d) == (rb.psi_d, rb.psi_dot_d, rb.psi_ddot_d)
+        assert not any(f.startswith("joint reference held") for f in a.degradations())
+        q = a.q_d(np.array([0.02, -0.01]))
+
+
+def random_flight(rng: np.random.Generator):
+    """Random limits about a random start posture, an obstacle beside the UAV, a random OA
+    gain and a random EE path from the start (a drift and an oscillation)."""
+    eta0 = np.array([rng.uniform(-1.0, 1.0), rng.uniform(0.2, 1.2), rng.uniform(0.3, 1.5)])
+    limits = [(e - rng.uniform(0.05, 0.4), e + rng.uniform(0.05, 0.4)) for e in eta0]
+    limits[0] = (-math.pi, math.pi) if rng.uniform() < 0.5 else limits[0]
+    rig = rig_with_limits(limits)
+    q0 = np.concatenate([[0.0, 0.0, 1.5, 0.0, 0.0, rng.uniform(-1.0, 1.0)], eta0])
+    side = rng.normal(size=3)
+    side[2] *= 0.3
+    centre = q0[:3] + rng.uniform(0.2, 0.5) * side / np.linalg.norm(side)
+    obstacle = ObstacleConfig(tuple(centre), rng.uniform(0.6, 0.9), 0.15)
+    cfg = nsb_config(oa_gain=float(np.exp(rng.uniform(np.log(0.1), np.log(1000.0)))),
+                     obstacles=(obstacle,))
+    p0, drift = rig.fk(q0), rng.uniform(-0.1, 0.1, 3)
+    amp, w = rng.uniform(-0.2, 0.2, 3), rng.uniform(0.5, 2.0)
+
+    def target(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return p0 + drift * t + amp * np.sin(w * t), drift + amp * w * np.cos(w * t)
+    return rig, cfg, q0, target
+
+
+def test_joint_references_never_leave_their_limits_with_oa_on_and_jal_off():
+    """10 random flights (kinematic loop): η_d inside its limits at every step, η̇_d never
+    pointing out at a limit, the EE task still met (the UAV takes up the held joints' motion),
+    and a joint is flagged exactly when the unconstrained step (the same generator state on the
+    rig without limits) takes it past a limit."""
+    rng = np.random.default_rng(1300)
+    held_steps = 0
+    for _ in range(10):
+        rig, cfg, q0, target = random_flight(rng)
+        lo, hi = rig.joint_limits_rad[:, 0], rig.joint_limits_rad[:, 1]
+        gen = NsbGenerator(cfg, rig)
+        gen.reset(q0)
+        q, eta_before = q0.copy(), q0[6:]
+        for k in range(200):
+            p_ed, v_ed = target(k * DT_S)
+            free = NsbGenerator(cfg, UNLIMITED_RIG).with_state(gen.state())
+            eta_free = free.step(DT_S, q, p_ed, v_ed).eta_d
+            ref = gen.step(DT_S, q, p_ed, v_ed)
+            assert np.all(ref.eta_d >= lo) and np.all(ref.eta_d <= hi)
+            assert np.all(ref.eta_dot_d[eta_before == hi] <= 0.0)  # from a limit: not outward
+            assert np.all(ref.eta_dot_d[eta_before == lo] >= 0.0)
+            eta_before = ref.eta_d
+            over = np.maximum(eta_free - hi, lo - eta_free)
+            flagged = {f.split("(")[1].split()[0] for f in gen.degradations()
+                       if f.startswith("joint reference held at its limit")}
+            assert bool(flagged) == bool(np.any(over > 0.0))
+            if flagged:  # the worst first, then any the re-solved step takes past a limit
+                assert rig.joint_names[int(np.argmax(over))] in flagged
+            held_steps += bool(flagged)
+            q = gen.q_d(np.zeros(2))
+            assert np.linalg.norm(rig.fk(q) - p_ed) < 5e-3
+    assert held_steps > 200  # the limits were reached often
+
+
+def test_a_held_joint_still_meets_the_task_exactly_in_one_step():
+    """J·ξ̇_d = ṗ_ed − λ·e_e with a joint held (undamped, nothing else limiting): the remaining
+    coordinates carry the whole end-effector velocity. The limit is put halfway along the
+    joint's unconstrained step (from the rig without limits)."""
+    cfg = nsb_config(oa_gain=1.0, obstacles=(ObstacleConfig((0.5, 0.0, 1.5), 0.9, 0.3),))
+    p_ed, v_ed = RIG.fk(Q0) + np.array([0.01, 0.0, 0.0]), np.array([0.3, 0.0, -0.2])
+    free = NsbGenerator(cfg, UNLIMITED_RIG)
+    free.reset(Q0)
+    eta2_free = float(free.step(DT_S, Q0, p_ed, v_ed).eta_d[1])
+    bound = 0.5 * (Q0[7] + eta2_free)
+    side = "upper" if eta2_free > Q0[7] else "lower"
+    lim = (-0.5, bound) if side == "upper" else (bound, 2.0)
+    rig = rig_with_limits([(-math.pi, math.pi), lim, (-2.0, 2.0)])
+    gen = NsbGenerator(cfg, rig)
+    gen.reset(Q0)
+    ref = gen.step(DT_S, Q0, p_ed, v_ed)
+    assert ref.eta_d[1] == bound
+    assert any(f.startswith("joint reference held at its limit") and f"(joint2 {side} " in f
+               for f in gen.degradations())
+    J_f = rig.fk_jacobian(Q0)[1][:, gen.free]
+    np.testing.assert_allclose(J_f @ xi_dot_of(ref), v_ed - ref.e_e, atol=1e-12)
+
+
+def test_a_joint_started_outside_its_limits_never_moves_further_out():
+    rig = rig_with_limits([(-math.pi, math.pi), (0.3, 0.5), (-2.0, 2.0)])  # η₂ = 0.6 at Q0
+    gen = NsbGenerator(nsb_config(oa_gain=1.0, obstacles=(OBSTACLE_NEAR_Q0,)), rig)
+    gen.reset(Q0)
+    q, eta2 = Q0.copy(), [0.6]
+    target = moving_from(rig.fk(Q0))
+    for k in range(200):
+        eta2.append(float(gen.step(DT_S, q, *target(k * DT_S)).eta_d[1]))
+        q = gen.q_d(np.zeros(2))
+    assert all(b <= max(a, 0.5) for a, b in zip(eta2, eta2[1:], strict=False))
+
+
+# --- the OA activation ablation ----------------------------------------------------------------
+
+def test_hard_oa_activation_changes_the_reference_inside_r_only():
+    """Outside R both activations give the subtask-free step (to the bit); inside R they differ."""
+    o = ObstacleConfig((0.3, 0.1, 1.6), 0.6, 0.2)
+    inside, outside = Q0.copy(), Q0.copy()  # 2 cm inside R, where the smooth σ is still weak
+    inside[:3] = np.array(o.center_m) + np.array([0.0, 0.0, 0.58])
+    outside[:3] = np.array(o.center_m) + np.array([0.0, 0.0, 0.61])
+
+    def step(activation: str, q: np.ndarray):
+        cfg = nsb_config(oa_gain=1.0, obstacles=(o,))
+        oa = dataclasses.replace(cfg.subtasks.obstacle_avoidance, activation=activation)
+        gen = NsbGenerator(dataclasses.replace(cfg, subtasks=dataclasses.replace(
+            cfg.subtasks, obstacle_avoidance=oa)), RIG)
+        gen.reset(q)
+        return xi_dot_of(gen.step(DT_S, q, RIG.fk(q) + 0.01, np.zeros(3)))
+
+    np.testing.assert_array_equal(step("hard", outside), step("smooth", outside))
+    assert np.abs(step("hard", inside) - step("smooth", inside)).max() > 1e-3
+
+
+# --- the generator's state ---------------------------------------------------------------------
+
+def test_stepping_from_a_restored_state_equals_stepping_the_original():
+    cfg = nsb_config(jal_gain=5.0, oa_gain=10.0, obstacles=(OBSTACLE_NEAR_Q0,))
+    a = NsbGenerator(cfg, RIG)
+    a.reset(Q_NEAR_LIMITS)
+    target = moving_from(RIG.fk(Q_NEAR_LIMITS))
+    q = Q_NEAR_LIMITS.copy()
+    for k in range(50):
+        a.step(DT_S, q, *target(k * DT_S))
+        q = a.q_d(np.zeros(2))
+    saved = a.state()
+    b = NsbGenerator(cfg, RIG).with_state(saved)  # a fresh generator: the oracle is `a`
+    c = a.with_state(saved)
+    assert b.degradations() == ()
+    for k in range(50, 100):
+        refs = [g.step(DT_S, q, *target(k * DT_S)) for g in (a, b, c)]
+        for r in refs[1:]:
+            for name in ("p_W_Bd", "v_W_Bd", "a_W_Bd", "eta_d", "eta_dot_d", "eta_ddot_d"):
+                np.testing.assert_array_equal(getattr(r, name), getattr(refs[0], name))
+        assert b.degradations() == a.degradations()
+        q = a.q_d(np.zeros(2))
+    # the saved state is a read-only copy, untouched by the steps since
+    assert not saved.xi.flags.writeable
+    np.testing.assert_array_equal(b.with_state(saved).state().xi, saved.xi)
+    assert not np.array_equal(a.state().xi, saved.xi)
+
+
+def test_with_state_checks_the_shapes():
+    gen = NsbGenerator(NsbConfig(), RIG)
+    good = gen.state()
+    with pytest.raises(ConfigError) as info:
+        gen.with_state(dataclasses.replace(good, xi_dot=np.zeros(6)))
+    assert info.value.key == "state.xi_dot"

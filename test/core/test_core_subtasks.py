@@ -260,3 +260,73 @@ def test_obstacle_safety_distance_must_be_below_activation():
         load(ObstacleAvoidanceConfig, data, "oa")
     assert info.value.key == "oa.obstacles[1].safety_distance_m"
     assert "oa.obstacles[1].safety_distance_m" in str(info.value)
+
+
+# --- OA with the hard activation (ablation) ----------------------------------------------------
+
+def hard_oa(obstacles=OBSTACLES) -> ObstacleAvoidanceSubtask:
+    return ObstacleAvoidanceSubtask(ObstacleAvoidanceConfig(gain=3.0, obstacles=obstacles,
+                                                            activation="hard"))
+
+
+def test_hard_oa_is_the_unsquared_barrier_and_equals_smooth_outside_r():
+    """f = −min{0, u} inside R (closed form), and the same zeros as the smooth one outside."""
+    rng = np.random.default_rng(47)
+    o = OBSTACLES[0]
+    R, r = o.activation_distance_m, o.safety_distance_m
+    for d in rng.uniform(clamp_radius(o), R, 50):
+        D = d * d
+        t = hard_oa((o,)).terms(q_at(point_at_distance(o.center_m, d, rng), rng))
+        assert t.value == pytest.approx(-(D - R * R) / (D - r * r), rel=1e-10)
+    for _ in range(100):
+        p = rng.uniform(-4.0, 4.0, 3)
+        if any(np.linalg.norm(p - c.center_m) < c.activation_distance_m for c in OBSTACLES):
+            continue
+        q = q_at(p, rng)
+        hard, smooth = hard_oa().terms(q), oa().terms(q)
+        assert hard.value == smooth.value == 0.0
+        assert np.all(hard.gradient == 0.0) and np.all(hard.curvature == 0.0)
+
+
+def test_hard_oa_gradient_matches_finite_differences_and_jumps_at_r(fd_jacobian):
+    subtask = hard_oa()
+    rng = np.random.default_rng(48)
+    checked = 0
+    while checked < 40:
+        o = OBSTACLES[rng.integers(len(OBSTACLES))]
+        p = point_at_distance(o.center_m, rng.uniform(o.safety_distance_m,
+                                                      o.activation_distance_m), rng)
+        if any(np.linalg.norm(p - c.center_m) < clamp_radius(c) + 1e-4 for c in OBSTACLES):
+            continue
+        q = q_at(p, rng)
+        fd = fd_jacobian(lambda x: subtask.terms(x).value, q, h=1e-7)
+        np.testing.assert_allclose(subtask.terms(q).gradient, fd, rtol=1e-5, atol=1e-6)
+        checked += 1
+    o = OBSTACLES[0]
+    R, r = o.activation_distance_m, o.safety_distance_m
+    just_inside = point_at_distance(o.center_m, R * (1 - 1e-9), rng)
+    push = -hard_oa((o,)).terms(q_at(just_inside, rng)).gradient[:3]
+    away = (just_inside - o.center_m) / np.linalg.norm(just_inside - o.center_m)
+    np.testing.assert_allclose(push, 2.0 * R / (R * R - r * r) * away, rtol=1e-6)  # full on
+
+
+def test_hard_oa_curvature_is_its_radial_hessian_and_psd(fd_jacobian):
+    """The curvature is the Hessian minus its tangential part −2u'(D)·I on p (FD oracle)."""
+    o = OBSTACLES[0]
+    subtask = hard_oa((o,))
+    rng = np.random.default_rng(49)
+    R2, r2 = o.activation_distance_m ** 2, o.safety_distance_m ** 2
+    for d in rng.uniform(clamp_radius(o) + 1e-3, o.activation_distance_m - 1e-3, 30):
+        q = q_at(point_at_distance(o.center_m, d, rng), rng)
+        curv = subtask.terms(q).curvature
+        hessian = fd_jacobian(lambda x: subtask.terms(x).gradient, q, h=1e-7)
+        u_prime = (R2 - r2) / (d * d - r2) ** 2
+        hessian[:3, :3] += 2.0 * u_prime * np.eye(3)
+        np.testing.assert_allclose(curv, hessian, rtol=1e-5, atol=1e-5)
+        assert np.linalg.eigvalsh(curv).min() >= -1e-9 * np.abs(curv).max()
+
+
+def test_oa_activation_must_be_one_of_its_choices():
+    with pytest.raises(ConfigError) as info:
+        load(ObstacleAvoidanceConfig, {"activation": "sharp"}, "oa")
+    assert info.value.key == "oa.activation"

@@ -213,10 +213,8 @@ def test_arm_driven_through_its_singular_extension_flags_then_clears():
         t = k * DT_S
         s, s_dot = math.sin(math.pi * t / 6.0), math.cos(math.pi * t / 6.0) * math.pi / 6.0
         p_ed, v_ed = p0 - np.array([0.0, 0.0, 0.25 * s]), -np.array([0.0, 0.0, 0.25 * s_dot])
-        bare._xi, bare._xi_dot, bare._xi_ddot = (loop.gen._xi.copy(), loop.gen._xi_dot.copy(),
-                                                 loop.gen._xi_ddot.copy())
         q_before = loop.q.copy()
-        r0 = bare.step(DT_S, q_before, p_ed, v_ed)
+        r0 = bare.with_state(loop.gen.state()).step(DT_S, q_before, p_ed, v_ed)
         q_d, ref, flags = loop.step(p_ed, v_ed)
         assert_bounded(ref, cfg)
         J_free = RIG.fk_jacobian(q_d)[1][:, loop.gen.free]
@@ -381,6 +379,41 @@ def test_the_floor_holds_the_uav_reference_and_the_arm_reaches_down(start_z):
     for _ in range(int(1.0 / DT_S)):  # a reachable target again
         _, _, flags = loop.step(RIG.fk(loop.q) + np.array([0.0, 0.0, 0.3]), np.zeros(3))
     assert not flagged(flags, "end-effector reference out of reach")
+
+
+def test_a_target_out_of_reach_inside_the_joint_limits_degrades_gracefully_and_says_so():
+    """Narrow limits on joints 2 and 3 (the arm cannot straighten) and an EE target under the
+    floor: η_d stays inside its limits, the UAV reference stops at the floor, the error never
+    grows and stays above what the limited arm can reach; both flags say so, the joint by
+    name, and clear when the target comes back within reach."""
+    cfg = NsbConfig()
+    base = RigConfig()
+    limits = [None, (0.2, 0.6), (0.8, 1.1)]
+    joints = tuple(dataclasses.replace(j, limits_rad=lim) for j, lim in
+                   zip(base.arm.joints, limits, strict=True))
+    rig = RigModel(dataclasses.replace(base, arm=dataclasses.replace(base.arm, joints=joints)))
+    q0 = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.4, 1.0])
+    gen = NsbGenerator(cfg, rig)
+    gen.reset(q0)
+    q, target, errors = q0.copy(), np.array([0.2, 0.0, -0.2]), []
+    lo, hi = rig.joint_limits_rad[1:, 0], rig.joint_limits_rad[1:, 1]
+    for _ in range(int(6.0 / DT_S)):
+        ref = gen.step(DT_S, q, target, np.zeros(3))
+        assert_bounded(ref, cfg)
+        assert np.all(lo <= ref.eta_d[1:]) and np.all(ref.eta_d[1:] <= hi)
+        q = gen.q_d(np.zeros(2))
+        errors.append(float(np.linalg.norm(rig.fk(q) - target)))
+    flags = gen.degradations()
+    assert flagged(flags, "end-effector reference out of reach: UAV reference held at the floor")
+    held = [f for f in flags if f.startswith("joint reference held at its limit")]
+    assert any("(joint2 lower" in f or "(joint3 lower" in f for f in held)
+    assert np.all(np.diff(errors) <= 1e-9)
+    reach = float(np.linalg.norm(rig.fk(np.array([0, 0, 0, 0, 0, 0, 0, 0.2, 0.8]))))
+    assert errors[-1] >= target[2] * -1.0 + cfg.min_altitude_m - reach - 1e-9
+    for _ in range(int(1.0 / DT_S)):  # a reachable target again
+        gen.step(DT_S, q, rig.fk(q) + np.array([0.0, 0.0, 0.3]), np.zeros(3))
+        q = gen.q_d(np.zeros(2))
+    assert not any(f.startswith(("joint reference", "end-effector")) for f in gen.degradations())
 
 
 @pytest.mark.parametrize("example", ["example1_jal", "example2_oa"])

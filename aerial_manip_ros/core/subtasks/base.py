@@ -27,6 +27,7 @@ class Subtask(ABC):
 
     name: str
     gain: float
+    support: tuple[int, ...]  # the indices of q that f_sub depends on (∂f/∂q is 0 elsewhere)
 
     @abstractmethod
     def terms(self, q: np.ndarray) -> SubtaskTerms:

@@ -40,6 +40,7 @@ class JointLimitsSubtask(Subtask):
         self._center = 0.5 * (lo + hi)
         self._inv_h2 = 1.0 / (0.5 * (hi - lo)) ** 2
         self._n_joints = limits.shape[0]
+        self.support = tuple(6 + int(j) for j in self._limited)  # q = [p, Θ, η]
 
     def terms(self, q: np.ndarray) -> SubtaskTerms:
         n_q = q.shape[0]
