@@ -9,11 +9,13 @@ figures can be read on a loaded machine.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
+from benchjson import add_json_argument, write_json
 
 from aerial_manip_ros.core.nsb import NsbGenerator
 from aerial_manip_ros.core.rig import RigModel
@@ -49,7 +51,9 @@ def time_steps(gen: NsbGenerator, q0: np.ndarray) -> tuple[float, float]:
     return median_us(step_s), median_us(pinv_s)
 
 
-def main() -> None:
+def measure() -> dict[str, float]:
+    """Median µs of the NSB step with OA active and with no subtask, each beside a 3×9 pinv
+    of the same run, and their ratios to it."""
     cfg = load_scenario(SCENARIO).cases[1].config  # with OA
     rig = RigModel(cfg.rig)
     nsb = cfg.controller.nsb
@@ -57,10 +61,26 @@ def main() -> None:
         nsb.subtasks, obstacle_avoidance=dataclasses.replace(nsb.subtasks.obstacle_avoidance,
                                                              gain=0.0)))
     q0 = np.array([-0.3, 0.0, 1.5, 0.02, -0.03, 0.1, 0.0, 0.6, 1.1])  # 0.8 m from the obstacle
-    for label, config in (("NSB step, OA active", nsb), ("NSB step, no subtask", off)):
+    out = {}
+    for name, config in (("oa_active", nsb), ("no_subtask", off)):
         step, pinv = time_steps(NsbGenerator(config, rig), q0)
-        print(f"{label:22s}: median {step:6.1f} µs   (3x9 pinv {pinv:5.1f} µs, ratio "
-              f"{step / pinv:4.1f}x)")
+        out[f"nsb_step_{name}_median_us"] = step
+        out[f"pinv_3x9_{name}_median_us"] = pinv
+        out[f"nsb_step_{name}_per_pinv"] = step / pinv
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_json_argument(parser)
+    args = parser.parse_args()
+    r = measure()
+    for name, label in (("oa_active", "NSB step, OA active"), ("no_subtask",
+                                                               "NSB step, no subtask")):
+        print(f"{label:22s}: median {r[f'nsb_step_{name}_median_us']:6.1f} µs   (3x9 pinv "
+              f"{r[f'pinv_3x9_{name}_median_us']:5.1f} µs, ratio "
+              f"{r[f'nsb_step_{name}_per_pinv']:4.1f}x)")
+    write_json(args.json, r)
 
 
 if __name__ == "__main__":
