@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         m = metrics[-1]
         print(f"{case.name}: EE RMSE after take-off {m['ee_rmse_after_takeoff_m'] * 100:.2f} cm, "
               f"UAV RMSE {m['uav_rmse_m'] * 100:.2f} cm, joints within limits "
-              f"{m['joints_within_limits_fraction'] * 100:.0f} %"
+              f"{m['joints_within_limits_fraction'] * 100:.0f} % (nearest "
+              f"{min(x for x in m['joint_margin_min_rad'] if x is not None):.3f} rad)"
               + (f", min obstacle distance {m['min_obstacle_distance_m']:.3f} m"
                  if m["min_obstacle_distance_m"] is not None else "")
               + f", real-time factor {m['real_time_factor']:.1f}x")

@@ -7,6 +7,7 @@ means the samples with ``t_s >= takeoff_end_s`` (``CaseLog.after_takeoff``).
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -41,6 +42,14 @@ def joint_limit_violation_rad(log: CaseLog) -> np.ndarray:
                               np.zeros_like(log.eta_rad)])
 
 
+def joint_limit_margin_rad(log: CaseLog) -> np.ndarray:
+    """Distance of each joint to its nearer limit, (N, n) in rad: negative outside, inf for a
+    joint without limits (a NaN bound means no limit on that side)."""
+    lower_rad = np.nan_to_num(log.joint_limits_rad[:, 0], nan=-np.inf)
+    upper_rad = np.nan_to_num(log.joint_limits_rad[:, 1], nan=np.inf)
+    return np.minimum(log.eta_rad - lower_rad, upper_rad - log.eta_rad)
+
+
 def _rms(values: np.ndarray, axis: int | None = None) -> np.ndarray:
     """Root mean square of ``values`` along ``axis`` (all elements when None)."""
     return np.sqrt(np.mean(np.square(values), axis=axis))
@@ -62,6 +71,8 @@ def case_metrics(log: CaseLog) -> dict[str, Any]:
     distance r), both None without obstacles; ``joints_within_limits_fraction`` (after take-off,
     share of samples where every limited joint is inside its limits, Fig. 5) and
     ``joint_excursion_rad`` (after take-off, per joint, the largest distance outside its limits);
+    ``joint_margin_min_rad`` (after take-off, per joint, the smallest distance to its nearer
+    limit, negative outside, None without limits: what JAL keeps open);
     ``peak_thrust_N`` (largest thrust command), ``peak_joint_torque_Nm`` (per joint, largest
     |τ_η| command) and ``peak_body_torque_Nm`` (per body axis, largest |τ| command of the inner
     loop; None when the log has none), over the whole case;
@@ -102,6 +113,8 @@ def case_metrics(log: CaseLog) -> dict[str, Any]:
         "min_obstacle_clearance_m": _optional_float(min_clearance_m),
         "joints_within_limits_fraction": float(np.mean(np.all(violation_rad == 0.0, axis=1))),
         "joint_excursion_rad": violation_rad.max(axis=0).tolist(),
+        "joint_margin_min_rad": [None if math.isinf(m) else float(m)
+                                 for m in joint_limit_margin_rad(log)[after].min(axis=0)],
         "peak_thrust_N": float(log.thrust_N.max()),
         "peak_joint_torque_Nm": np.abs(log.tau_eta_Nm).max(axis=0).tolist(),
         "peak_body_torque_Nm": (None if log.tau_B_Nm is None

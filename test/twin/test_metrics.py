@@ -116,6 +116,19 @@ def test_joint_limits_fraction_and_excursion_after_take_off() -> None:
     m = case_metrics(make_log(eta_rad=eta_rad, joint_limits_rad=limits_rad))
     assert m["joints_within_limits_fraction"] == pytest.approx(0.65)
     assert m["joint_excursion_rad"] == pytest.approx([0.3, 0.0, 0.1])
+    # nearer limit after take-off: joint 1 0.3 rad above its upper, joint 3 0.1 below its lower
+    assert m["joint_margin_min_rad"][0] == pytest.approx(-0.3)
+    assert m["joint_margin_min_rad"][1] is None
+    assert m["joint_margin_min_rad"][2] == pytest.approx(-0.1)
+
+
+def test_joint_margin_is_the_distance_to_the_nearer_limit() -> None:
+    eta_rad = np.zeros((120, 3))
+    eta_rad[:, 0] = np.linspace(-0.5, 0.5, 120)  # reaches 0.1 from its upper limit 0.6
+    eta_rad[:, 1] = 1.0  # 0.2 from its lower limit 0.8
+    limits_rad = np.array([[-2.0, 0.6], [0.8, 3.0], [-1.0, np.nan]])
+    m = case_metrics(make_log(eta_rad=eta_rad, joint_limits_rad=limits_rad))
+    assert m["joint_margin_min_rad"] == pytest.approx([0.1, 0.2, 1.0])
 
 
 def test_joints_without_limits_are_always_within() -> None:
@@ -123,6 +136,7 @@ def test_joints_without_limits_are_always_within() -> None:
     m = case_metrics(log)
     assert m["joints_within_limits_fraction"] == 1.0
     assert m["joint_excursion_rad"] == [0.0, 0.0, 0.0]
+    assert m["joint_margin_min_rad"] == [None, None, None]
 
 
 def test_estimates_final_sample_and_plain_json_types() -> None:
@@ -142,7 +156,8 @@ def test_estimates_final_sample_and_plain_json_types() -> None:
     assert set(m) == {
         "name", "ee_rmse_m", "ee_rmse_after_takeoff_m", "ee_max_error_m", "ee_rmse_axis_m",
         "uav_rmse_m", "min_obstacle_distance_m", "min_obstacle_clearance_m",
-        "joints_within_limits_fraction", "joint_excursion_rad", "peak_thrust_N",
+        "joints_within_limits_fraction", "joint_excursion_rad", "joint_margin_min_rad",
+        "peak_thrust_N",
         "peak_joint_torque_Nm", "peak_body_torque_Nm", "estimates_final",
         "sim_time_s", "wall_time_s", "real_time_factor"}
 
