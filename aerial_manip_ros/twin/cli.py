@@ -7,6 +7,7 @@ Exit status: 0 on success, 2 for an invalid scenario (nothing is run), 1 if a ca
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -66,10 +67,10 @@ def main(argv: list[str] | None = None) -> int:
         logs.append(log)
         metrics.append(case_metrics(log))
         m = metrics[-1]
+        margin = min((x for x in m["joint_margin_min_rad"] if x is not None), default=math.inf)
         print(f"{case.name}: EE RMSE after take-off {m['ee_rmse_after_takeoff_m'] * 100:.2f} cm, "
               f"UAV RMSE {m['uav_rmse_m'] * 100:.2f} cm, joints within limits "
-              f"{m['joints_within_limits_fraction'] * 100:.0f} % (nearest "
-              f"{min(x for x in m['joint_margin_min_rad'] if x is not None):.3f} rad)"
+              f"{m['joints_within_limits_fraction'] * 100:.0f} % (nearest {margin:.3f} rad)"
               + (f", min obstacle distance {m['min_obstacle_distance_m']:.3f} m"
                  if m["min_obstacle_distance_m"] is not None else "")
               + f", real-time factor {m['real_time_factor']:.1f}x")
