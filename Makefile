@@ -1,5 +1,6 @@
 # Developer entry points. `make demo` flies the paper's Example 2 with the ROS graph against the
-# twin in real time, then both examples in lockstep; `make test` runs every test layer
+# twin in real time, then in lockstep both examples, the Section V experiment and the missions of
+# config/scenarios/missions.yaml, each ending with a verdict; `make test` runs every test layer
 # (`make test-fast` skips the slow ones). `make` alone builds .venv.
 
 VENV ?= .venv
@@ -12,7 +13,8 @@ INSTALL_CHECK := import $(PKG), rclpy; \
 	from ament_index_python.packages import get_package_share_directory as share; \
 	print("$(PKG): code in", $(PKG).__path__[0], "- share in", share("$(PKG)"))
 RESULTS ?= results
-SCENARIOS := config/scenarios/example1_jal.yaml config/scenarios/example2_oa.yaml
+SCENARIOS := config/scenarios/example1_jal.yaml config/scenarios/example2_oa.yaml \
+	config/scenarios/section5_experiment.yaml config/scenarios/missions.yaml
 PYTEST_ARGS ?=
 
 # DDS discovery stays on this host, whatever the recipe starts.

@@ -1,7 +1,11 @@
 """``aerial-manip-sim SCENARIO.yaml --out DIR``: fly every case of a scenario in the twin.
 
-Writes DIR/<scenario name>/metrics.json and the PNG figures, and prints where they are.
-Exit status: 0 on success, 2 for an invalid scenario (nothing is run), 1 if a case diverged.
+Writes DIR/<scenario name>/metrics.json and the PNG figures, prints where they are, and ends
+with one verdict line: ``PASS: …`` when every case kept its end-effector RMSE after take-off
+within ``--max-ee-rmse-cm`` (3 cm, the demo flight's gate) and its UAV outside every obstacle's
+safety distance r, else ``FAIL: <case>: <gate> (<number>)``.
+Exit status: 0 on PASS, 2 for an invalid scenario (nothing is run), 1 on FAIL or if a case
+diverged.
 """
 
 from __future__ import annotations
@@ -28,6 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=None,
                         help="stop each case after this many seconds")
     parser.add_argument("--no-figures", action="store_true", help="write metrics.json only")
+    parser.add_argument("--max-ee-rmse-cm", type=float, default=MAX_EE_RMSE_CM,
+                        help="the verdict's gate on each case's EE RMSE after take-off (cm)")
     args = parser.parse_args(argv)
 
     try:
@@ -63,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
                                progress=lambda t, bar=bar: bar.update(t, suffix=f"t={t:5.1f}s"))
         except CaseDiverged as err:
             print(f"aerial-manip-sim: {err}", file=sys.stderr)
+            print(f"FAIL: {scenario.name}: {err}")
             return 1
         logs.append(log)
         metrics.append(case_metrics(log))
@@ -79,7 +86,33 @@ def main(argv: list[str] | None = None) -> int:
     figures = [] if args.no_figures else write_figures(out_dir, scenario.title, logs)
     print(f"results: {out_dir}/metrics.json" + (f" and {len(figures)} figures (*.png)"
                                                  if figures else ""))
+    failures = [f"{m['name']}: {gate}" for m in metrics
+                for gate in verdict_failures(m, args.max_ee_rmse_cm)]
+    if failures:
+        print(f"FAIL: {scenario.name}: " + "; ".join(failures))
+        return 1
+    print(f"PASS: {scenario.name}: {len(metrics)} cases, EE RMSE after take-off "
+          f"{min(m['ee_rmse_after_takeoff_m'] for m in metrics) * 100:.2f}-"
+          f"{max(m['ee_rmse_after_takeoff_m'] for m in metrics) * 100:.2f} cm "
+          f"(gate {args.max_ee_rmse_cm:g} cm), no UAV inside an obstacle's r")
     return 0
+
+
+MAX_EE_RMSE_CM = 3.0
+"""The verdict's default gate on a case's EE RMSE after take-off (the demo flight's)."""
+
+
+def verdict_failures(metrics: dict, max_ee_rmse_cm: float) -> list[str]:
+    """The gates a case's metrics break: EE RMSE after take-off above ``max_ee_rmse_cm``, the
+    UAV inside an obstacle's safety distance r."""
+    failures = []
+    rmse_cm = metrics["ee_rmse_after_takeoff_m"] * 100
+    if not rmse_cm <= max_ee_rmse_cm:
+        failures.append(f"EE RMSE after take-off {rmse_cm:.2f} cm > {max_ee_rmse_cm:g} cm")
+    clearance = metrics["min_obstacle_clearance_m"]
+    if clearance is not None and clearance < 0.0:
+        failures.append(f"UAV {-clearance * 100:.1f} cm inside an obstacle's r")
+    return failures
 
 
 if __name__ == "__main__":

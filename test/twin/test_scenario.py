@@ -133,4 +133,25 @@ def test_the_cli_writes_metrics_and_figures(tmp_path, capsys):
         assert case["sim_time_s"] == pytest.approx(7.0)
     for name in ("ee_trajectory", "joint_angles", "obstacle_distance", "ee_error", "rmse"):
         assert (folder / f"{name}.png").stat().st_size > 10_000
-    assert str(folder) in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert str(folder) in out_text
+    assert out_text.splitlines()[-1].startswith("PASS: example2_oa: 2 cases")
+
+
+def test_the_cli_verdict_names_each_broken_gate():
+    ok = {"name": "a", "ee_rmse_after_takeoff_m": 0.012, "min_obstacle_clearance_m": 0.1}
+    assert cli.verdict_failures(ok, 3.0) == []
+    assert cli.verdict_failures({**ok, "min_obstacle_clearance_m": None}, 3.0) == []
+    bad = {"name": "b", "ee_rmse_after_takeoff_m": 0.041, "min_obstacle_clearance_m": -0.02}
+    assert cli.verdict_failures(bad, 3.0) == ["EE RMSE after take-off 4.10 cm > 3 cm",
+                                              "UAV 2.0 cm inside an obstacle's r"]
+    assert cli.verdict_failures({**ok, "ee_rmse_after_takeoff_m": float("nan")}, 3.0)
+
+
+@pytest.mark.twin
+def test_the_cli_fails_loudly_when_a_case_breaks_its_gate(tmp_path, capsys):
+    assert cli.main([str(SCENARIOS / "example2_oa.yaml"), "--out", str(tmp_path), "--case",
+                     "with_oa", "--duration", "7", "--no-figures",
+                     "--max-ee-rmse-cm", "0.01"]) == 1
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert last.startswith("FAIL: example2_oa: with_oa: EE RMSE after take-off")
