@@ -27,9 +27,9 @@ class ThrustModelConfig:
     """The thrust curve the ground station assumes."""
 
     hover_normalized: float = param(0.5, min=0.05, max=0.95,
-                                    description="u_h: normalized thrust at hover (PX4's hover-thrust "
-                                                "estimate, ulog hover_thrust_estimate."
-                                                "hover_thrust; not MPC_THR_HOVER)")
+                                    description="u_h: normalized thrust at hover (PX4's "
+                                                "hover-thrust estimate, ulog hover_thrust_"
+                                                "estimate.hover_thrust; not MPC_THR_HOVER)")
     hover_force_N: float = param(31.4, units="N", positive=True,
                                  description="weight held at u_h (mass × g of the rig when u_h "
                                              "was measured)")
