@@ -28,6 +28,7 @@ import numpy as np
 from .adaptive import bound_message, frozen_copy, projected_step
 from .errors import ConfigError
 from .params import param, require, require_bounds
+from .rotations import floats
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,7 @@ class ArmController:
         self.n_joints = n
         self.I_eta_hat = np.diag(config.I_eta_hat0_kgm2)
         self.N_hat = np.zeros(n)
-        self._tau_asked: np.ndarray | None = None  # Î_η·τ̄_η before the clamp, last step
+        self._tau_asked: list[float] | None = None  # Î_η·τ̄_η before the clamp, last step
         self.reconfigure(config)
 
     def reconfigure(self, config: ArmControlConfig) -> None:
@@ -92,12 +93,13 @@ class ArmController:
         if len(config.k9) != n:
             raise ConfigError("k9", config.k9, f"expected {n} elements, one per joint")
         self.config = config
-        self._k9 = np.array(config.k9)
-        self._k10 = np.array(config.k10)
+        self._k9 = tuple(map(float, config.k9))
+        self._k10 = tuple(map(float, config.k10))
         lo, hi = config.inertia_diag_bounds_kgm2
         off = config.offdiag_bound * lo
         self._I_lo = np.where(np.eye(n, dtype=bool), lo, -off)
         self._I_hi = np.where(np.eye(n, dtype=bool), hi, off)
+        self._I_lo_rows, self._I_hi_rows = self._I_lo.tolist(), self._I_hi.tolist()  # for step
         self.I_eta_hat = np.clip(self.I_eta_hat, self._I_lo, self._I_hi)
         self.N_hat = np.clip(self.N_hat, -config.N_bound_rad_s2, config.N_bound_rad_s2)
 
@@ -126,21 +128,34 @@ class ArmController:
         """Joint torques τ_η (N·m) from η, η̇ (rad, rad/s) and the reference; updates the
         estimates, unless ``adapt`` is false (this step: a limp joint, whose error no torque
         reaches) or the configuration's ``adaptation`` is."""
+        # in floats (vectors of a few joints: numpy's per-call cost would be most of it)
         cfg = self.config
-        e9 = eta - eta_d
-        e9_dot = eta_dot - eta_dot_d
-        e10 = e9_dot + self._k9 * e9
-        tau_bar = -e9 - self._k10 * e10 + eta_ddot_d - self._k9 * e9_dot - self.N_hat
+        e10, tau_bar = [], []
+        N_hat = self.N_hat.tolist()
+        for x, x_dot, x_d, x_dot_d, x_ddot_d, k9, k10, N in zip(
+                floats(eta), floats(eta_dot), floats(eta_d), floats(eta_dot_d),
+                floats(eta_ddot_d), self._k9, self._k10, N_hat, strict=True):
+            e9, e9_dot = x - x_d, x_dot - x_dot_d
+            e10.append(e10_i := e9_dot + k9 * e9)
+            tau_bar.append(-e9 - k10 * e10_i + x_ddot_d - k9 * e9_dot - N)
+        adapting = adapt and cfg.adaptation
+        g, g_N, N_lim = -cfg.gamma_I_eta, cfg.gamma_N, cfg.N_bound_rad_s2
         limit = cfg.torque_limit_Nm
-        self._tau_asked = self.I_eta_hat @ tau_bar
-        tau = np.minimum(np.maximum(self._tau_asked, -limit), limit)
-        if not (adapt and cfg.adaptation):
-            return tau
-        self.I_eta_hat = projected_step(self.I_eta_hat, -cfg.gamma_I_eta * np.outer(e10, tau_bar),
-                                        dt_s, self._I_lo, self._I_hi)
-        self.N_hat = projected_step(self.N_hat, cfg.gamma_N * e10, dt_s, -cfg.N_bound_rad_s2,
-                                    cfg.N_bound_rad_s2)
-        return tau
+        tau_asked, tau, I_new, N_new = [], [], [], []
+        for row, e, lo_row, hi_row, N in zip(self.I_eta_hat.tolist(), e10, self._I_lo_rows,
+                                             self._I_hi_rows, N_hat, strict=True):
+            t, row_new, g_e = 0.0, [], g * e
+            for I_ij, tau_bar_j, lo, hi in zip(row, tau_bar, lo_row, hi_row, strict=True):
+                t += I_ij * tau_bar_j  # row i of Î_η·τ̄_η
+                row_new.append(projected_step(I_ij, g_e * tau_bar_j, dt_s, lo, hi))
+            tau_asked.append(t)
+            tau.append(min(max(t, -limit), limit))
+            I_new.append(row_new)
+            N_new.append(projected_step(N, g_N * e, dt_s, -N_lim, N_lim))
+        self._tau_asked = tau_asked
+        if adapting:
+            self.I_eta_hat, self.N_hat = np.array(I_new), np.array(N_new)
+        return np.array(tau)
 
     def degradations(self, joint_names: Sequence[str] = ()) -> tuple[str, ...]:
         """What bounded the last torques or is held at a bound, one line each for the

@@ -31,7 +31,7 @@ import numpy as np
 
 from .adaptive import frozen_copy, projected_step
 from .params import param, require_bounds
-from .rotations import wrap_angle
+from .rotations import floats, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -111,15 +111,21 @@ class CommandFilter:
         new.x_ddot = np.array(state.x_ddot, dtype=float)
         return new
 
-    def step(self, dt_s: float, u: np.ndarray) -> None:
-        """Advance by ``dt_s`` exactly for a held input (sub-stepped semi-implicit Euler)."""
+    def step(self, dt_s: float, u: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+        """Advance by ``dt_s`` exactly for a held input (sub-stepped semi-implicit Euler);
+        returns the new x, ẋ, ẍ as floats."""
         w = self.omega
         n = max(1, math.ceil(dt_s * w / 0.2))
         h = dt_s / n
-        for _ in range(n):
-            self.x_ddot = w * w * (u - self.x) - 2.0 * w * self.x_dot
-            self.x_dot = self.x_dot + h * self.x_ddot
-            self.x = self.x + h * self.x_dot
+        x, x_dot, x_ddot = self.x.tolist(), self.x_dot.tolist(), self.x_ddot.tolist()
+        u = floats(u)
+        for _ in range(n):  # in floats: vectors of two
+            x_ddot = [w * w * (u_i - x_i) - 2.0 * w * v_i
+                      for u_i, x_i, v_i in zip(u, x, x_dot, strict=True)]
+            x_dot = [v_i + h * a_i for v_i, a_i in zip(x_dot, x_ddot, strict=True)]
+            x = [x_i + h * v_i for x_i, v_i in zip(x, x_dot, strict=True)]
+        self.x, self.x_dot, self.x_ddot = np.array(x), np.array(x_dot), np.array(x_ddot)
+        return x, x_dot, x_ddot
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,13 +143,11 @@ class AttitudeController:
 
     def __init__(self, config: AttitudeControlConfig) -> None:
         self.config = config
-        # gains and limits per axis (φ, θ, ψ) as floats: the step works axis by axis
-        self._k_a_list = [config.k3, config.k5, config.k7]
-        self._k_b_list = [config.k4, config.k6, config.k8]
-        self._gamma_I_list = list(config.gamma_I)
-        self._gamma_T_list = list(config.gamma_Theta)
-        self._gamma_q_list = [*config.gamma_tauq, 0.0]
-        self._limit_list = list(config.torque_limit_Nm)
+        # per axis (φ, θ, ψ) as floats, the step works axis by axis: k_a, k_b, torque limit,
+        # γ_I, γ_Θ, γ_q
+        self._axes = list(zip((config.k3, config.k5, config.k7), (config.k4, config.k6, config.k8),
+                              config.torque_limit_Nm, config.gamma_I, config.gamma_Theta,
+                              (*config.gamma_tauq, 0.0), strict=True))
         self.I_hat = np.array(config.I_hat0_kgm2)
         self.Theta_hat = np.array(config.Theta_hat0)
         self.tauq_hat = np.zeros(3)
@@ -177,43 +181,42 @@ class AttitudeController:
                euler_d: np.ndarray, euler_rate_d: np.ndarray,
                euler_acc_d: np.ndarray) -> np.ndarray:
         """τ (N·m) from Θ, Θ̇ and the reference Θ_d, Θ̇_d, Θ̈_d; updates the estimates."""
-        # per axis in floats (3-vectors: numpy's per-call cost would be most of the step)
+        return self._torque(dt_s, floats(euler), floats(euler_rate), floats(euler_d),
+                            floats(euler_rate_d), floats(euler_acc_d))
+
+    def _torque(self, dt_s: float, euler: list[float], rate: list[float], euler_d: list[float],
+                rate_d: list[float], acc_d: list[float]) -> np.ndarray:
+        """:meth:`torque` on floats, axis by axis (3-vectors: numpy's per-call cost would be
+        most of the step)."""
         cfg = self.config
-        e_a = [a - b for a, b in zip(euler.tolist(), euler_d.tolist(), strict=True)]
-        e_a[2] = wrap_angle(e_a[2])
-        rate = euler_rate.tolist()
-        e_a_dot = [a - b for a, b in zip(rate, euler_rate_d.tolist(), strict=True)]
+        adapt = cfg.adaptation
+        e_a = [euler[0] - euler_d[0], euler[1] - euler_d[1], wrap_angle(euler[2] - euler_d[2])]
         phi_dot, theta_dot, psi_dot = rate
         coupling = (theta_dot * psi_dot, phi_dot * psi_dot, phi_dot * theta_dot)
         I_hat, Theta_hat, tauq_hat = (self.I_hat.tolist(), self.Theta_hat.tolist(),
                                       self.tauq_hat.tolist())
-        e_b, tau_bar, tau = [0.0] * 3, [0.0] * 3, [0.0] * 3
-        for i, (k_a, k_b, acc_d, limit) in enumerate(zip(self._k_a_list, self._k_b_list,
-                                                         euler_acc_d.tolist(),
-                                                         self._limit_list, strict=True)):
-            e_b[i] = e_b_i = e_a_dot[i] + k_a * e_a[i]  # e₄, e₆, e₈
-            tau_bar[i] = tb = (-e_a[i] - k_b * e_b_i + acc_d - k_a * e_a_dot[i]
-                               - Theta_hat[i] * coupling[i])
-            tau[i] = min(max(I_hat[i] * tb + tauq_hat[i], -limit), limit)
-        out = np.array(tau)
-        if not cfg.adaptation:
-            return out
         lo, hi = cfg.inertia_bounds_kgm2
         T_lim, q_lim = cfg.Theta_bound, cfg.tauq_bound_Nm
-        for i, (g_I, g_T, g_q) in enumerate(zip(self._gamma_I_list, self._gamma_T_list,
-                                                self._gamma_q_list, strict=True)):
-            I_hat[i] = projected_step(I_hat[i], -g_I * e_b[i] * tau_bar[i], dt_s, lo, hi)
-            Theta_hat[i] = projected_step(Theta_hat[i], g_T * e_b[i] * coupling[i], dt_s,
-                                          -T_lim, T_lim)
-            tauq_hat[i] = projected_step(tauq_hat[i], -g_q * e_b[i], dt_s, -q_lim, q_lim)
-        self.I_hat, self.Theta_hat = np.array(I_hat), np.array(Theta_hat)
-        self.tauq_hat = np.array(tauq_hat)
-        return out
+        tau = []
+        for i, (k_a, k_b, limit, g_I, g_T, g_q) in enumerate(self._axes):
+            e_a_i, e_a_dot = e_a[i], rate[i] - rate_d[i]
+            e_b = e_a_dot + k_a * e_a_i  # e₄, e₆, e₈
+            tau_bar = (-e_a_i - k_b * e_b + acc_d[i] - k_a * e_a_dot
+                       - Theta_hat[i] * coupling[i])
+            tau.append(min(max(I_hat[i] * tau_bar + tauq_hat[i], -limit), limit))
+            if adapt:  # axis i's estimates enter only axis i's torque, computed above
+                I_hat[i] = projected_step(I_hat[i], -g_I * e_b * tau_bar, dt_s, lo, hi)
+                Theta_hat[i] = projected_step(Theta_hat[i], g_T * e_b * coupling[i], dt_s,
+                                              -T_lim, T_lim)
+                tauq_hat[i] = projected_step(tauq_hat[i], -g_q * e_b, dt_s, -q_lim, q_lim)
+        if adapt:
+            self.I_hat, self.Theta_hat = np.array(I_hat), np.array(Theta_hat)
+            self.tauq_hat = np.array(tauq_hat)
+        return np.array(tau)
 
     def step(self, dt_s: float, euler: np.ndarray, euler_rate: np.ndarray, roll_pitch_d: np.ndarray,
              yaw_d: float, yaw_rate_d: float, yaw_acc_d: float) -> np.ndarray:
         """Filter (φ_d, θ_d), then :meth:`torque` with ψ_d and its derivatives from the NSB."""
-        f = self.filter
-        f.step(dt_s, roll_pitch_d)
-        return self.torque(dt_s, euler, euler_rate, np.array([*f.x, yaw_d]),
-                           np.array([*f.x_dot, yaw_rate_d]), np.array([*f.x_ddot, yaw_acc_d]))
+        x, x_dot, x_ddot = self.filter.step(dt_s, roll_pitch_d)
+        return self._torque(dt_s, floats(euler), floats(euler_rate), [*x, float(yaw_d)],
+                            [*x_dot, float(yaw_rate_d)], [*x_ddot, float(yaw_acc_d)])

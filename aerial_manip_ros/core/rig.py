@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .params import load, param, require, section
-from .rotations import euler_zxy_to_R
+from .rotations import euler_zxy_to_R_entries, floats
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,16 @@ class RigConfig:
         return load(cls, data, path)
 
 
-_EYE3 = np.eye(3)
+_EYE3_COLS = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def _principal(axis: tuple[float, ...]) -> tuple[int, int, int, float] | None:
+    """(k, (k + 1) mod 3, (k + 2) mod 3, ±1) for an ``axis`` that is exactly ±e_k, else None."""
+    for k in range(3):
+        u, v = (k + 1) % 3, (k + 2) % 3
+        if abs(axis[k]) == 1.0 and axis[u] == 0.0 and axis[v] == 0.0:
+            return k, u, v, float(axis[k])
+    return None
 
 
 class RigModel:
@@ -97,8 +106,9 @@ class RigModel:
         self.n_joints = len(config.arm.joints)
         self.n_q = 6 + self.n_joints
         self.joint_names = tuple(j.name for j in config.arm.joints)
-        self._axes_f = [tuple(map(float, j.axis)) for j in config.arm.joints]
-        self._offsets_f = [tuple(map(float, j.offset_m)) for j in config.arm.joints]
+        # per joint: axis, offset (floats) and, for an axis ±e_k, (k, k + 1, k + 2 (mod 3), ±1)
+        self._joints_f = [(tuple(map(float, j.axis)), tuple(map(float, j.offset_m)),
+                           _principal(j.axis)) for j in config.arm.joints]
         self._ee_offset_f = tuple(map(float, config.arm.ee_offset_m))
         self.arm_mass_kg = sum(j.link_mass_kg for j in config.arm.joints)
         self.total_mass_kg = config.uav.mass_kg + self.arm_mass_kg
@@ -106,69 +116,89 @@ class RigModel:
             [j.limits_rad if j.limits_rad is not None else (np.nan, np.nan)
              for j in config.arm.joints], dtype=float)
 
-    def arm_frames(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Joint origins o_i (n, 3) and axes a_i (n, 3) in B, and p_B_E, for ``eta`` (rad).
+    def _chain(self, eta: list[float], cols: list[tuple[float, float, float]]
+               ) -> tuple[list[tuple[float, float, float]], list[tuple[float, float, float]],
+                          tuple[float, float, float]]:
+        """Joint origins o_i, axes a_i and the end-effector E relative to B's origin, for
+        ``eta`` (rad), as float tuples, in the frame F whose columns of R_F_B are ``cols``
+        (B: the identity's, W: those of R_v).
 
-        Plain float arithmetic: on 3×3 matrices it is several times cheaper than numpy calls.
+        Plain float arithmetic on the columns of R_F_i: on 3-vectors it is several times
+        cheaper than numpy calls, and the same IEEE double arithmetic.
         """
-        R = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)  # row-major
         ox = oy = oz = 0.0
         origins, axes = [], []
-        for (ax, ay, az), (tx, ty, tz), angle in zip(self._axes_f, self._offsets_f, eta,
-                                                     strict=True):
-            r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
-            ox += r0 * tx + r1 * ty + r2 * tz
-            oy += r3 * tx + r4 * ty + r5 * tz
-            oz += r6 * tx + r7 * ty + r8 * tz
+        for (axis, (tx, ty, tz), principal), angle in zip(self._joints_f, eta, strict=True):
+            (x0, x1, x2), (y0, y1, y2), (z0, z1, z2) = cols
+            ox += x0 * tx + y0 * ty + z0 * tz
+            oy += x1 * tx + y1 * ty + z1 * tz
+            oz += x2 * tx + y2 * ty + z2 * tz
             origins.append((ox, oy, oz))
-            axes.append((r0 * ax + r1 * ay + r2 * az, r3 * ax + r4 * ay + r5 * az,
-                         r6 * ax + r7 * ay + r8 * az))
             c, s = math.cos(angle), math.sin(angle)
+            if principal is not None:
+                # about ±e_k only the two other columns U, V turn: U' = cU + sV, V' = cV − sU
+                k, u, v, sign = principal
+                a0, a1, a2 = cols[k]
+                axes.append((sign * a0, sign * a1, sign * a2))
+                s *= sign
+                (u0, u1, u2), (v0, v1, v2) = cols[u], cols[v]
+                cols[u] = (c * u0 + s * v0, c * u1 + s * v1, c * u2 + s * v2)
+                cols[v] = (c * v0 - s * u0, c * v1 - s * u1, c * v2 - s * u2)
+                continue
+            ax, ay, az = axis
+            axes.append((x0 * ax + y0 * ay + z0 * az, x1 * ax + y1 * ay + z1 * az,
+                         x2 * ax + y2 * ay + z2 * az))
             k = 1.0 - c
-            # Rodrigues: rotation by `angle` about the unit axis (ax, ay, az)
+            # Rodrigues: rotation by `angle` about the unit axis (ax, ay, az), row-major
             m0, m1, m2 = c + ax * ax * k, ax * ay * k - az * s, ax * az * k + ay * s
             m3, m4, m5 = ay * ax * k + az * s, c + ay * ay * k, ay * az * k - ax * s
             m6, m7, m8 = az * ax * k - ay * s, az * ay * k + ax * s, c + az * az * k
-            R = (r0 * m0 + r1 * m3 + r2 * m6, r0 * m1 + r1 * m4 + r2 * m7,
-                 r0 * m2 + r1 * m5 + r2 * m8, r3 * m0 + r4 * m3 + r5 * m6,
-                 r3 * m1 + r4 * m4 + r5 * m7, r3 * m2 + r4 * m5 + r5 * m8,
-                 r6 * m0 + r7 * m3 + r8 * m6, r6 * m1 + r7 * m4 + r8 * m7,
-                 r6 * m2 + r7 * m5 + r8 * m8)
+            cols = [(x0 * m0 + y0 * m3 + z0 * m6, x1 * m0 + y1 * m3 + z1 * m6,
+                     x2 * m0 + y2 * m3 + z2 * m6),
+                    (x0 * m1 + y0 * m4 + z0 * m7, x1 * m1 + y1 * m4 + z1 * m7,
+                     x2 * m1 + y2 * m4 + z2 * m7),
+                    (x0 * m2 + y0 * m5 + z0 * m8, x1 * m2 + y1 * m5 + z1 * m8,
+                     x2 * m2 + y2 * m5 + z2 * m8)]
         tx, ty, tz = self._ee_offset_f
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
-        r_B = np.array([ox + r0 * tx + r1 * ty + r2 * tz, oy + r3 * tx + r4 * ty + r5 * tz,
-                        oz + r6 * tx + r7 * ty + r8 * tz])
-        return np.array(origins), np.array(axes), r_B
+        (x0, x1, x2), (y0, y1, y2), (z0, z1, z2) = cols
+        return origins, axes, (ox + x0 * tx + y0 * ty + z0 * tz, oy + x1 * tx + y1 * ty + z1 * tz,
+                               oz + x2 * tx + y2 * ty + z2 * tz)
+
+    def arm_frames(self, eta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Joint origins o_i (n, 3) and axes a_i (n, 3) in B, and p_B_E, for ``eta`` (rad)."""
+        origins, axes, r_B = self._chain(floats(eta), list(_EYE3_COLS))
+        return np.array(origins), np.array(axes), np.array(r_B)
 
     def ee_position_B(self, eta: np.ndarray) -> np.ndarray:
         """p_B_E: the end-effector in the body frame, m."""
-        return self.arm_frames(eta)[2]
+        return np.array(self._chain(floats(eta), list(_EYE3_COLS))[2])
 
     def fk(self, q: np.ndarray) -> np.ndarray:
         """p_W_E(q) = p + R_v(Θ)·p_B_E(η), m."""
-        R = euler_zxy_to_R(q[3], q[4], q[5])
-        return q[:3] + R @ self.ee_position_B(q[6:])
+        x, y, z, phi, theta, psi, *eta = floats(q)
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = euler_zxy_to_R_entries(phi, theta, psi)
+        wx, wy, wz = self._chain(eta, [(r0, r3, r6), (r1, r4, r7), (r2, r5, r8)])[2]
+        return np.array([x + wx, y + wy, z + wz])
 
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(p_W_E, J) with J = ∂p_W_E/∂q ∈ R^(3×(6+n)), the paper's J_v (eq. 10).
 
-        With r = p_B_E: ∂(R r)/∂Θ_k = R·(u_k × r), where u_k are the columns of the Euler-rate
-        matrix E (ω_B = E·Θ̇), and ∂(R r)/∂η_i = R·(a_i × (r − o_i)) for joint i at o_i with
-        axis a_i (both in B). Float arithmetic, as in :meth:`arm_frames`.
+        With w = R_v·p_B_E: ∂w/∂Θ_k = n_k × w, n_k the axis in W of the Euler angle Θ_k
+        (φ: Rz(ψ)·e_x, θ: R_v·e_y, ψ: e_z; ω_W = Σ_k n_k·Θ̇_k), and ∂w/∂η_i = a_i × (w − o_i)
+        for joint i at o_i (from p) with axis a_i, both in W. Float arithmetic, as in
+        :meth:`_chain`.
         """
-        phi, theta = float(q[3]), float(q[4])
-        R = euler_zxy_to_R(phi, theta, float(q[5]))
-        origins, axes, r_B = self.arm_frames(q[6:])
-        cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-        rx, ry, rz = r_B.tolist()
-        cols = [(ct, 0.0, st, rx, ry, rz), (0.0, 1.0, 0.0, rx, ry, rz),
-                (-cf * st, sf, cf * ct, rx, ry, rz)]
-        cols += [(ax, ay, az, rx - ox, ry - oy, rz - oz)
-                 for (ax, ay, az), (ox, oy, oz) in zip(axes.tolist(), origins.tolist(),
-                                                       strict=True)]
-        c = np.array([(uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx)
-                      for ux, uy, uz, wx, wy, wz in cols])
-        J = np.empty((3, self.n_q))
-        J[:, :3] = _EYE3
-        J[:, 3:] = R @ c.T
-        return q[:3] + R @ r_B, J
+        x, y, z, phi, theta, psi, *eta = floats(q)
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = euler_zxy_to_R_entries(phi, theta, psi)
+        origins, axes, (wx, wy, wz) = self._chain(eta, [(r0, r3, r6), (r1, r4, r7),
+                                                         (r2, r5, r8)])
+        cp, sp = math.cos(psi), math.sin(psi)
+        J0 = [1.0, 0.0, 0.0, sp * wz, r4 * wz - r7 * wy, -wy]
+        J1 = [0.0, 1.0, 0.0, -cp * wz, r7 * wx - r1 * wz, wx]
+        J2 = [0.0, 0.0, 1.0, cp * wy - sp * wx, r1 * wy - r4 * wx, 0.0]
+        for (ax, ay, az), (ox, oy, oz) in zip(axes, origins, strict=True):
+            dx, dy, dz = wx - ox, wy - oy, wz - oz
+            J0.append(ay * dz - az * dy)
+            J1.append(az * dx - ax * dz)
+            J2.append(ax * dy - ay * dx)
+        return np.array([x + wx, y + wy, z + wz]), np.array(J0 + J1 + J2).reshape(3, self.n_q)

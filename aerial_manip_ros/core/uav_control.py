@@ -28,7 +28,7 @@ import numpy as np
 
 from .adaptive import bound_message, frozen_copy, projected_step
 from .params import param, require, require_bounds
-from .rotations import thrust_axis, thrust_direction_to_euler_zxy
+from .rotations import euler_zxy_to_R_entries, floats, thrust_direction_to_euler_zxy
 
 
 @dataclass(frozen=True)
@@ -95,9 +95,9 @@ class UavPositionController:
     def reconfigure(self, config: UavControlConfig) -> None:
         """New gains and bounds; the estimates carry over, projected into the new bounds."""
         self.config = config
-        self._k1 = np.array(config.k1)
-        self._k2 = np.array(config.k2)
-        self._gamma_Fq = np.array(config.gamma_Fq)
+        self._k1 = tuple(map(float, config.k1))
+        self._k2 = tuple(map(float, config.k2))
+        self._gamma_Fq = tuple(map(float, config.gamma_Fq))
         self._m_lo, self._m_hi = config.mass_bounds_kg
         self._tan_tilt = math.tan(config.max_tilt_rad)
         self.m_hat = min(max(self.m_hat, self._m_lo), self._m_hi)
@@ -121,37 +121,54 @@ class UavPositionController:
     def nominal_acceleration(self, p: np.ndarray, v: np.ndarray, p_d: np.ndarray,
                              v_d: np.ndarray, a_d: np.ndarray) -> tuple[np.ndarray, ...]:
         """(a, e₁, e₂): eq. (19)'s F̄R_μ and the errors of eq. (16)."""
-        e1 = p - p_d
-        e1_dot = v - v_d
-        e2 = e1_dot + self._k1 * e1
-        a = -e1 - self._k2 * e2 + a_d - self._k1 * e1_dot
-        a[2] += self.g
-        return a, e1, e2
+        return tuple(np.array(x) for x in self._nominal(p, v, p_d, v_d, a_d))
+
+    def _nominal(self, p: np.ndarray, v: np.ndarray, p_d: np.ndarray, v_d: np.ndarray,
+                 a_d: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`nominal_acceleration` in floats (3-vectors: numpy's per-call cost would be
+        most of the step)."""
+        (px, py, pz), (vx, vy, vz) = floats(p), floats(v)
+        (pdx, pdy, pdz), (vdx, vdy, vdz), (adx, ady, adz) = floats(p_d), floats(v_d), floats(a_d)
+        (k1x, k1y, k1z), (k2x, k2y, k2z) = self._k1, self._k2
+        e1x, e1y, e1z = px - pdx, py - pdy, pz - pdz
+        dx, dy, dz = vx - vdx, vy - vdy, vz - vdz  # ė₁
+        e2x, e2y, e2z = dx + k1x * e1x, dy + k1y * e1y, dz + k1z * e1z
+        a = [-e1x - k2x * e2x + adx - k1x * dx, -e1y - k2y * e2y + ady - k1y * dy,
+             -e1z - k2z * e2z + adz - k1z * dz + self.g]
+        return a, [e1x, e1y, e1z], [e2x, e2y, e2z]
 
     def step(self, dt_s: float, p: np.ndarray, v: np.ndarray, euler_zxy: np.ndarray,
              p_d: np.ndarray, v_d: np.ndarray, a_d: np.ndarray, yaw_d: float) -> UavCommand:
         """One control step: measured p (m), v (m/s), Θ (rad); reference p_d, ṗ_d, p̈_d, ψ_d."""
         cfg = self.config
-        a, e1, e2 = self.nominal_acceleration(p, v, p_d, v_d, a_d)
-        F = self.m_hat * a - self.Fq_hat
-        Fz_asked = float(F[2])
-        F[2] = max(F[2], 1e-3)
-        horizontal = math.hypot(F[0], F[1])
-        tilt_limited = horizontal > F[2] * self._tan_tilt
+        a, e1, e2 = self._nominal(p, v, p_d, v_d, a_d)
+        ax, ay, az = a
+        m_hat, (qx, qy, qz) = self.m_hat, self.Fq_hat.tolist()
+        fx, fy, Fz_asked = m_hat * ax - qx, m_hat * ay - qy, m_hat * az - qz
+        fz = max(Fz_asked, 1e-3)
+        horizontal = math.hypot(fx, fy)
+        tilt_limited = horizontal > fz * self._tan_tilt
         if tilt_limited:
-            F[:2] *= F[2] * self._tan_tilt / horizontal
-        b3 = F / np.linalg.norm(F)
-        roll_d, pitch_d = thrust_direction_to_euler_zxy(b3, yaw_d)
+            scale = fz * self._tan_tilt / horizontal
+            fx, fy = fx * scale, fy * scale
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        roll_d, pitch_d = thrust_direction_to_euler_zxy((fx / norm, fy / norm, fz / norm), yaw_d)
         lo, hi = cfg.thrust_range_N
-        thrust_asked = float(thrust_axis(*euler_zxy) @ F)
+        R = euler_zxy_to_R_entries(*floats(euler_zxy))
+        thrust_asked = R[2] * fx + R[5] * fy + R[8] * fz  # R_μᵀ·F_W, R_μ the last column
         thrust = min(max(thrust_asked, lo), hi)
         self._last = (thrust_asked, horizontal, Fz_asked, tilt_limited)
         if cfg.adaptation:
-            self.m_hat = projected_step(self.m_hat, -cfg.gamma_m * float(e2 @ a), dt_s,
-                                        self._m_lo, self._m_hi)
-            self.Fq_hat = projected_step(self.Fq_hat, self._gamma_Fq * e2, dt_s,
-                                         -cfg.Fq_bound_N, cfg.Fq_bound_N)
-        return UavCommand(thrust, roll_d, pitch_d, yaw_d, F, e1, e2)
+            e2x, e2y, e2z = e2
+            self.m_hat = projected_step(m_hat, -cfg.gamma_m * (e2x * ax + e2y * ay + e2z * az),
+                                        dt_s, self._m_lo, self._m_hi)
+            b = cfg.Fq_bound_N
+            gx, gy, gz = self._gamma_Fq
+            self.Fq_hat = np.array([projected_step(qx, gx * e2x, dt_s, -b, b),
+                                    projected_step(qy, gy * e2y, dt_s, -b, b),
+                                    projected_step(qz, gz * e2z, dt_s, -b, b)])
+        return UavCommand(thrust, roll_d, pitch_d, yaw_d, np.array([fx, fy, fz]), np.array(e1),
+                          np.array(e2))
 
     def degradations(self) -> tuple[str, ...]:
         """What bounded the last command or is held at a bound, one line each for the

@@ -52,6 +52,20 @@ def test_fk_jacobian_matches_finite_differences(name, random_q, fd_jacobian):
 
 
 @pytest.mark.parametrize("name", sorted(RIGS))
+def test_fk_is_the_body_pose_applied_to_the_arm(name, random_q):
+    """p_W_E = p + R_v(Θ)·p_B_E(η) (eq. 1), however fk arranges the arithmetic; arm_frames'
+    p_B_E is ee_position_B."""
+    rig = RIGS[name]
+    rng = np.random.default_rng(22)
+    for _ in range(N_SAMPLES):
+        q = random_q(rig, rng)
+        p_B_E = rig.ee_position_B(q[6:])
+        np.testing.assert_array_equal(rig.arm_frames(q[6:])[2], p_B_E)
+        np.testing.assert_allclose(rig.fk(q), q[:3] + euler_zxy_to_R(*q[3:6]) @ p_B_E,
+                                   atol=1e-14)
+
+
+@pytest.mark.parametrize("name", sorted(RIGS))
 def test_jacobian_translation_block_is_identity(name, random_q):
     rig = RIGS[name]
     rng = np.random.default_rng(21)
