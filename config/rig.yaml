@@ -58,11 +58,18 @@
                                 # MOCAP dropout rides through on the prediction p + v·age)
     arm_max_odometry_age_s: 0.05
     reference_timeout_s: 0.1
-    controller:                 # Section V: k1 = k2 = 1, γ_m = 0.1, γ_Fq = 0.01, m̂(0) = 3.1
-      k1: [1.0, 1.0, 1.0]
-      k2: [1.0, 1.0, 1.0]
+    # Tuned, not Section V's k1 = k2 = 1, γ_Fq = 0.01: flown on PX4 (SITL, SIH) with true-pose
+    # feedback those held 9-24 cm steady offsets from PX4's 1-3° attitude bias; the sweep of
+    # doc/benchmarks.md (Section V scenario, 2° roll bias, PX4's inner loop: EE RMSE 6.9 cm
+    # at k = 1, γ_Fq = 0.01; 1.0 cm with these; 0.7 cm at k = 3, less margin for latency)
+    # and the twin graph flown with them (EE RMSE 0.9-1.0 cm, UAV 2.4 cm, against 1.2 and
+    # 5.6 cm with Section V's; config/twin.yaml keeps Section V's gains: the committed
+    # regression bag is theirs, and the bag evaluator loses track of the faster F̂_q) back it.
+    controller:                 # γ_m = 0.1, m̂(0) = 3.1 as in Section V
+      k1: [2.0, 2.0, 2.0]
+      k2: [2.0, 2.0, 2.0]
       gamma_m: 0.1
-      gamma_Fq: [0.01, 0.01, 0.0]
+      gamma_Fq: [1.0, 1.0, 0.0]
       m_hat0_kg: 3.1
     link:
       # Pixhawk 4 TELEM2 (PX4: MAV_1_CONFIG = TELEM 2, MAV_1_MODE = Onboard,

@@ -647,16 +647,18 @@ def test_reference_flies_example2_with_its_obstacle(rclpy_context, param_file):
 
 
 @pytest.mark.ros
-def test_rig_has_the_section_v_gains_and_the_rig_timeouts(rclpy_context):
-    """The paper's Section V values: a later edit of rig.yaml must not drop them silently."""
+def test_rig_has_the_section_v_and_tuned_gains_and_the_rig_timeouts(rclpy_context):
+    """The paper's Section V values and the rig's tuned position gains (doc/benchmarks.md's
+    rig-gains sweep; Section V's k = 1, γ_Fq = 0.01 held 9-24 cm offsets on PX4): a later edit
+    of rig.yaml must not drop them silently."""
     files = [CONFIG / 'rig.yaml']
     reference = _node_config('reference', files)
     assert reference.nsb.lambda_task == (0.05, 0.05, 0.1)  # λ = diag{0.05, 0.05, 0.1}
     uav = _node_config('uav_controller', files)
-    assert uav.controller.k1 == (1.0, 1.0, 1.0)
-    assert uav.controller.k2 == (1.0, 1.0, 1.0)
+    assert uav.controller.k1 == (2.0, 2.0, 2.0)
+    assert uav.controller.k2 == (2.0, 2.0, 2.0)
     assert uav.controller.gamma_m == 0.1
-    assert uav.controller.gamma_Fq == (0.01, 0.01, 0.0)
+    assert uav.controller.gamma_Fq == (1.0, 1.0, 0.0)
     assert uav.controller.m_hat0_kg == 3.1
     # odometry 0.3 s old in flight lands: a 0.2 s MOCAP dropout rides through (issue 12)
     assert (uav.odometry_timeout_s, uav.arm_max_odometry_age_s, uav.reference_timeout_s) == (
