@@ -45,6 +45,7 @@ from aerial_manip_ros.core.mocap_filter import (
     REASON_NON_FINITE,
 )
 from aerial_manip_ros.core.rotations import R_to_euler_zxy, quat_to_R
+from aerial_manip_ros.core.trajectory import MissionTrajectory
 from aerial_manip_ros.nodes.arm_controller_node import ArmControllerNode
 from aerial_manip_ros.nodes.common import (
     COMMAND_QOS,
@@ -69,7 +70,7 @@ from aerial_manip_ros.nodes.msgs import (
     quat_msg,
     yaw_quat,
 )
-from aerial_manip_ros.nodes.reference_node import ReferenceNode
+from aerial_manip_ros.nodes.reference_node import EeReferenceConfig, ReferenceNode, load_mission
 from aerial_manip_ros.nodes.twin_node import TwinNode
 from aerial_manip_ros.nodes.uav_controller_node import FlightState, UavControllerNode
 from aerial_manip_ros.twin.dxl_emulator import DxlBusEmulator, DxlBusEmulatorConfig
@@ -337,6 +338,19 @@ def test_reference_holds_the_current_state_then_the_mission_takes_off(ros, spin)
         start_pub.publish(Header(stamp=probe.get_clock().now().to_msg(), frame_id="world"))
         assert spin(nodes, lambda: point(ee[-1])[2] > hold[2] + 0.03, 6.0), \
             f"EE reference z {point(ee[-1])[2]:.3f} m, held at {hold[2]:.3f} m"
+
+
+@pytest.mark.parametrize("case", ["circle", "lemniscate", "waypoints", "line_hold",
+                                  "sequence"])
+def test_the_reference_flies_every_kind_of_mission_from_a_scenario_file(case):
+    """ee_reference.scenario_file / case: the rig's reference node takes the missions of
+    config/scenarios/missions.yaml as it takes the paper's C."""
+    mission = load_mission(EeReferenceConfig(scenario_file="scenarios/missions.yaml",
+                                             case=case))
+    assert mission.segments and mission.c_path is None
+    trajectory = MissionTrajectory(mission, np.array([0.0, 0.0, 0.4]))
+    for t in np.linspace(0.0, trajectory.duration_s, 50):
+        assert all(np.all(np.isfinite(x)) for x in trajectory.sample(float(t)))
 
 
 def test_reference_begins_a_start_that_came_before_its_first_pose(ros, spin):
