@@ -6,7 +6,7 @@ title: "Example 1: ..."       # figure titles
 description: "..."
 rig: {...}                    # RigConfig          (aerial_manip_ros.core.rig)
 controller: {...}             # ControllerConfig   (scheme, inner loop and their sections)
-mission: {...}                # MissionConfig      (take-off, C path)
+mission: {...}                # MissionConfig      (take-off, C path or segments)
 plant: {...}                  # CasePlantConfig    (the twin: start pose, true-parameter scales,
                               #                     payload, wind)
 measurement: {...}            # MeasurementConfig  (MOCAP noise and latency, attitude bias)
