@@ -39,6 +39,7 @@ from aerial_manip_ros.core.errors import ConfigError
 from aerial_manip_ros.core.params import load, merge
 from aerial_manip_ros.core.trajectory import MissionConfig
 from aerial_manip_ros.twin import sweep as sw
+from aerial_manip_ros.twin.scenario import read_scenario_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "config" / "scenarios"
@@ -247,7 +248,7 @@ class Base:
 def scenario_base(stem: str, case: str | None, quick: bool) -> Base:
     """Read what the sweeps of scenario ``stem`` need (raises ConfigError)."""
     path = SCENARIOS / f"{stem}.yaml"
-    data = sw.read_yaml(path)
+    data = read_scenario_yaml(path)
     cases = [c for c in data.get("cases") or [] if isinstance(c, Mapping)]
     if not cases:
         raise ConfigError(f"{stem}.cases", None, "no cases")

@@ -227,8 +227,9 @@ def scenario_from_dict(data: Any) -> Scenario:
                     tuple(cases))
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario YAML file."""
+def read_scenario_yaml(path: str | Path) -> dict[str, Any]:
+    """A scenario file's mapping as parsed, not yet validated (:func:`scenario_from_dict`
+    does that); ConfigError when it cannot be read, is not YAML or not a mapping."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -238,4 +239,11 @@ def load_scenario(path: str | Path) -> Scenario:
         data = yaml.safe_load(text)
     except yaml.YAMLError as err:
         raise ConfigError("<file>", str(path), f"not valid YAML: {err}") from None
-    return scenario_from_dict(data)
+    if not isinstance(data, Mapping):
+        raise ConfigError("<file>", str(path), "expected a mapping at the top level")
+    return dict(data)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario YAML file."""
+    return scenario_from_dict(read_scenario_yaml(path))

@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -39,7 +38,7 @@ from ..core.params import merge
 from .metrics import case_metrics, write_metrics
 from .progress import Progress
 from .runner import CaseDiverged, run_case
-from .scenario import scenario_from_dict
+from .scenario import read_scenario_yaml, scenario_from_dict
 
 _ADAPTATION_OFF = {"adaptation": False}
 CONTROLLERS: dict[str, dict[str, Any]] = {
@@ -122,18 +121,6 @@ def cell_key(scenario: Mapping[str, Any], duration_s: float | None) -> str:
     return hashlib.sha256(f"{text}|{duration_s}".encode()).hexdigest()[:16]
 
 
-def read_yaml(path: Path) -> dict[str, Any]:
-    """The scenario YAML at ``path`` as a mapping (validated later, cell by cell)."""
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError("<file>", str(path), f"cannot read scenario: {err.strerror}") from None
-    except yaml.YAMLError as err:
-        raise ConfigError("<file>", str(path), f"not valid YAML: {err}") from None
-    if not isinstance(data, Mapping):
-        raise ConfigError("<file>", str(path), "expected a mapping at the top level")
-    return dict(data)
-
 
 def cells(sweep: Sweep, base: Mapping[str, Any] | None = None) -> list[Cell]:
     """The grid of ``sweep``, controllers (outer) × values (inner); ``base`` is the scenario
@@ -142,7 +129,7 @@ def cells(sweep: Sweep, base: Mapping[str, Any] | None = None) -> list[Cell]:
     Raises:
         ConfigError: when the scenario has no case named ``sweep.case``.
     """
-    base = read_yaml(sweep.scenario) if base is None else base
+    base = read_scenario_yaml(sweep.scenario) if base is None else base
     by_name = {c.get("name"): c for c in base.get("cases") or [] if isinstance(c, Mapping)}
     if sweep.case not in by_name:
         raise ConfigError(f"{sweep.name}.case", sweep.case,

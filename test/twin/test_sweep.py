@@ -15,7 +15,7 @@ import yaml
 from aerial_manip_ros.core.errors import ConfigError
 from aerial_manip_ros.twin import sweep as sw
 from aerial_manip_ros.twin.runner import CaseDiverged
-from aerial_manip_ros.twin.scenario import scenario_from_dict
+from aerial_manip_ros.twin.scenario import read_scenario_yaml, scenario_from_dict
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "config" / "scenarios"
 EXAMPLE2 = SCENARIOS / "example2_oa.yaml"
@@ -60,7 +60,7 @@ def test_grid_is_controllers_times_values_and_validates() -> None:
         assert oa.gain == (1.0 if cell.controller == "paper" else 0.0)
         assert case.config.controller.nsb.subtasks.joint_limits.gain == (
             0.0 if cell.controller == "subtasks_off" else
-            scenario_from_dict(sw.read_yaml(EXAMPLE2)).cases[1].config.controller.nsb
+            scenario_from_dict(read_scenario_yaml(EXAMPLE2)).cases[1].config.controller.nsb
             .subtasks.joint_limits.gain)
     assert len({c.key for c in grid}) == len(grid)
 
@@ -106,7 +106,7 @@ def test_unknown_case_and_bad_settings_raise_config_errors() -> None:
 def _with_call_log(tmp_path: Path) -> tuple[Path, Path]:
     """A copy of Example 2 whose description names the fake's call log."""
     calls = tmp_path / "calls.log"
-    data = {**sw.read_yaml(EXAMPLE2), "description": str(calls)}
+    data = {**read_scenario_yaml(EXAMPLE2), "description": str(calls)}
     scenario = tmp_path / "example2.yaml"
     scenario.write_text(yaml.safe_dump(data), encoding="utf-8")
     return scenario, calls
