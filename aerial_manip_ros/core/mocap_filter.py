@@ -39,7 +39,13 @@ Filter (all times are the samples' stamps, in s; arrival time plays no part):
 Rejections (a rejected sample never changes the state; :meth:`MocapFilter.update` never
 raises): malformed input, non-finite values, a zero quaternion, a stamp not after the last
 accepted one, a frozen pose (below), a position innovation |p_meas − p_pred| > ``gate_m`` and an
-attitude innovation angle > ``gate_rad``.
+attitude innovation angle beyond the attitude gate: ``gate_rad`` or, where the prediction is
+less certain than that (after a dropout: the model's spread grows with Δt³), 5 σ of the
+predicted innovation (√ of the largest diagonal entry of S = P_δθ + R). A body rate estimated
+from noisy poses may turn the prediction by 0.4 rad over a 0.2 s dropout, where the model
+(``angular_accel_noise_rad_s2_rtHz`` = 20) allows about 1 rad (σ): a fixed gate rejected the
+poses after such a dropout until ``max_dt_s``. The position gate stays fixed (a marker swap is a
+real jump, however long the gap).
 
 (Re-)initialization (the sample is taken as it is, without gating; velocity and body rate start
 at zero with the ``init_*_std`` σ, so the first estimate after a gap never carries a velocity
@@ -443,9 +449,11 @@ class MocapFilter:
         innov_m = math.sqrt(float(innov_p @ innov_p))
         innov_att = quat_log(quat_multiply(_quat_conj(quat_pred), quat_W))
         innov_rad = math.sqrt(float(innov_att @ innov_att))
-        if innov_m > self.config.gate_m:
+        cfg = self.config
+        if innov_m > cfg.gate_m:
             return self._reject(REASON_POSITION_JUMP, innov_m, innov_rad)
-        if innov_rad > self.config.gate_rad:
+        s_att = max(P_att[0, 0], P_att[1, 1], P_att[2, 2]) + self._r_att
+        if innov_rad > max(cfg.gate_rad, _GATE_SIGMAS * math.sqrt(s_att)):
             return self._reject(REASON_ATTITUDE_JUMP, innov_m, innov_rad)
 
         # position: scalar measurement per axis, H = [1, 0], Joseph form

@@ -339,6 +339,32 @@ def test_gap_longer_than_max_dt_reinitializes_even_far_away():
     assert est.twist_covariance[0, 0] == pytest.approx(cfg.init_speed_std_m_s ** 2)
 
 
+def test_after_a_dropout_the_attitude_gate_widens_with_the_prediction():
+    """A body that turned at 2 rad/s stops during a 0.3 s dropout: the prediction, carried on
+    by the estimated rate, is 0.6 rad off — past gate_rad — but well inside the spread the
+    model gives a 0.3 s prediction: the pose is taken (not rejected until max_dt_s). The same
+    0.6 rad at the next sample of an uninterrupted stream is still a jump."""
+    omega = np.array([0.0, 0.0, 2.0])
+
+    def turning(f: MocapFilter) -> float:
+        t = 0.0
+        for k in range(120):
+            t = 1.0 + k / RATE_HZ
+            assert f.update(t, np.zeros(3), quat_exp(omega * (t - 1.0))).accepted
+        return t
+
+    f = MocapFilter(_enu(frozen_after_s=0.0))  # noise-free poses
+    t = turning(f)
+    stopped = quat_exp(omega * (t - 1.0))  # where it stopped, seen again 0.3 s later
+    u = f.update(t + 0.3, np.zeros(3), stopped)
+    assert u.accepted and u.reinitialized is None
+    assert u.innovation_rad == pytest.approx(0.6, abs=0.02) and u.innovation_rad > 0.5
+    f = MocapFilter(_enu(frozen_after_s=0.0))  # noise-free poses
+    t = turning(f)
+    u = f.update(t + 1.0 / RATE_HZ, np.zeros(3), quat_exp(omega * (t - 1.0) - 0.6 * omega / 2))
+    assert (u.accepted, u.reason) == (False, REASON_ATTITUDE_JUMP)
+
+
 def test_a_real_jump_is_rejected_until_max_dt_then_accepted():
     """If the body really moved (e.g. the MOCAP re-identified it), the filter recovers."""
     rng = np.random.default_rng(15)
