@@ -36,7 +36,7 @@ import pytest
 from aerial_manip_ros import entry
 from aerial_manip_ros.core.errors import ConfigError
 from aerial_manip_ros.core.params import merge
-from aerial_manip_ros.nodes.graph import flatten, node_sections, read_yaml
+from aerial_manip_ros.nodes.graph import flatten, free_udp_port, node_sections, read_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = 'aerial_manip_ros'
@@ -681,3 +681,23 @@ def test_rig_and_twin_share_the_arm_gains_and_joint_limits(rclpy_context):
     twin = _node_config('arm_controller', [CONFIG / 'twin.yaml'])
     assert rig.controller == twin.controller
     assert rig.bus.joints == twin.bus.joints
+
+
+def test_a_local_graph_gets_a_free_port_outside_the_ephemeral_range():
+    """bind(0) hands out ports of the kernel's ephemeral range, where any socket's automatic
+    source port can take one before the link binds it (seen: 'in use by another process')."""
+    import random
+    import socket
+
+    low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ports = [free_udp_port(random.Random(seed)) for seed in range(20)]
+        held.bind(("127.0.0.1", ports[0]))  # a port held is never handed out
+        assert free_udp_port(random.Random(0)) != ports[0]
+    finally:
+        held.close()
+    assert all(10000 <= port < low for port in ports)
+    for port in ports[1:]:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", port))

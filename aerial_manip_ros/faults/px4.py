@@ -38,6 +38,7 @@ from ..core.trajectory import quintic
 from ..core.uav_control import UavControlConfig, UavPositionController
 from ..drivers.mavlink_util import mavlink, mavutil, signing_timestamp_now
 from ..drivers.px4_link import Px4CommandError, Px4Link, Px4LinkConfig, Px4LinkError
+from ..nodes.graph import free_udp_port
 from ..twin.plant import TwinPlant
 from ..twin.px4_emulator import Px4Emulator, Px4EmulatorConfig
 from ..twin.realtime import RealtimeTwin, hold_joints
@@ -49,13 +50,6 @@ Z_ON_GROUND_M = 0.365  # height of the body origin with the vehicle on its feet
 
 
 # --- harness ----------------------------------------------------------------------------------
-
-def free_udp_port() -> int:
-    """A loopback UDP port nobody holds right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 class UdpTap:
     """A wire between the emulator (udpout to ``port``) and the link (udpin on ``link_port``)

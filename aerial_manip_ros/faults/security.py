@@ -21,6 +21,7 @@ import re
 import tempfile
 from pathlib import Path
 
+from ..nodes.graph import free_udp_port
 from .base import CaseContext, FaultCase, Outcome, expect
 from .params import ParameterClient, base_file, node_class, ros_domain, start_node
 
@@ -36,14 +37,6 @@ def fresh_dir(context: CaseContext) -> Path:
     """A new directory of the case's own (its workdir may hold an earlier run's files)."""
     context.workdir.mkdir(parents=True, exist_ok=True)
     return Path(tempfile.mkdtemp(prefix="run-", dir=context.workdir))
-
-
-def _free_udp_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def write_bag(path: Path) -> None:
@@ -74,7 +67,7 @@ def endpoint_nodes(workdir: Path) -> dict[str, dict]:
         "arm_controller": {"parameter_overrides": [Parameter("autostart", value=False)]},
         "twin": {"parameter_overrides": [
             Parameter("dxl_port_link", value=str(workdir / "ttyDXL")),
-            Parameter("px4.url", value=f"udpout:127.0.0.1:{_free_udp_port()}")]},
+            Parameter("px4.url", value=f"udpout:127.0.0.1:{free_udp_port()}")]},
         "recorder": {"parameter_overrides": [
             Parameter("bag_folder", value=str(workdir)), Parameter("bag_path", value="rec"),
             Parameter("topics", value=["test/a"])]},

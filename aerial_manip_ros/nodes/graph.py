@@ -15,6 +15,7 @@ run (``<out>/mavlink_signing.key``, mode 0600).
 from __future__ import annotations
 
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -97,8 +98,27 @@ def node_config(cls: type, node: str, files: list[Path], namespace: str = "") ->
         probe.destroy_node()
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+_PORT_RANGE_FILE = Path("/proc/sys/net/ipv4/ip_local_port_range")
+
+
+def free_udp_port(rng: random.Random | None = None) -> int:
+    """A loopback UDP port nobody holds now, below the kernel's ephemeral range: a port bound
+    later (the link binds it seconds after the twin starts) is not taken meanwhile as the
+    automatic source port of some other socket, as a port handed out by bind(0) can be."""
+    rng = rng or random.SystemRandom()
+    try:
+        low = int(_PORT_RANGE_FILE.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 0
+    for _ in range(100) if low > 11000 else ():
+        port = rng.randrange(10000, low)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # no such range here
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 

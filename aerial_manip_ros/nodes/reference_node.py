@@ -5,8 +5,9 @@ Inputs: ``odom`` (nav_msgs/Odometry), ``joint_states`` (sensor_msgs/JointState) 
 end-effector reference, either the mission of a scenario file (``ee_reference.source:
 scenario``: take-off, then the C or the mission's segments, started by ``mission/start`` from
 the UAV controller) or the topic ``reference/ee`` (trajectory_msgs/MultiDOFJointTrajectory,
-joint ``ee``; held at rest once older than ``ee_reference.timeout_s``). Before the mission starts the end-effector reference is
-the point where the end-effector was when the state first arrived.
+joint ``ee``; held at rest once older than ``ee_reference.timeout_s``). Before the mission
+starts the end-effector reference is the point where the end-effector was when the state first
+arrived.
 
 Outputs at ``rate_hz``: ``reference/uav`` (MultiDOFJointTrajectory: p_W_Bd, ψ_d and rates),
 ``reference/arm`` (JointTrajectory: η_d, η̇_d, η̈_d) and, at half that rate,
