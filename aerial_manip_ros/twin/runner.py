@@ -28,13 +28,13 @@ import numpy as np
 from ..core.arm_control import ArmController
 from ..core.attitude_control import AttitudeController
 from ..core.baseline import CascadedPositionController, ResolvedRateReference
-from ..core.loops import arm_tick, uav_tick
+from ..core.loops import UavTick, arm_tick, uav_tick
 from ..core.nsb import NsbGenerator, NsbReference
 from ..core.px4_control import Px4AttitudeController
 from ..core.rig import RigModel
-from ..core.rotations import R_to_euler_zxy, R_to_quat, euler_zxy_to_R, quat_to_R
+from ..core.rotations import R_to_euler_zxy, quat_to_R
 from ..core.trajectory import MissionTrajectory
-from ..core.uav_control import UavCommand, UavPositionController
+from ..core.uav_control import UavPositionController
 from .disturbances import DisturbanceSchedule
 from .log import CaseLog, ObstacleLog
 from .measurement import AttitudeEstimate, LockstepSensors, measure
@@ -73,16 +73,16 @@ class Controllers:
         else:
             self.attitude.reset()
 
-    def attitude_torque(self, dt_s: float, estimate: AttitudeEstimate, cmd: UavCommand,
+    def attitude_torque(self, dt_s: float, estimate: AttitudeEstimate, tick: UavTick,
                         ref: NsbReference) -> np.ndarray:
         """Body torque (N·m, B) of the inner loop for the position loop's attitude setpoint."""
+        cmd = tick.command
         if self.inner_loop == "paper":
             return self.attitude.step(dt_s, estimate.euler_zxy_rad, estimate.euler_rate_rad_s,
                                       np.array([cmd.roll_d, cmd.pitch_d]), ref.psi_d,
                                       ref.psi_dot_d, ref.psi_ddot_d)
-        q_sp = R_to_quat(euler_zxy_to_R(cmd.roll_d, cmd.pitch_d, ref.psi_d))
-        return self.attitude.update(estimate.quat_W_B_wxyz, estimate.omega_B_rad_s, q_sp,
-                                    dt_s)[0]
+        return self.attitude.update(estimate.quat_W_B_wxyz, estimate.omega_B_rad_s,
+                                    tick.quat_W_Bd_wxyz, dt_s)[0]
 
     def estimates(self) -> dict[str, float | np.ndarray]:
         attitude = self.attitude.estimates() if self.inner_loop == "paper" else {}
@@ -166,9 +166,10 @@ def run_case(case: Case, progress: Callable[[float], None] | None = None,
             state = state or plant.state()
             p_ed, v_ed, _ = mission.sample(t)
             ref = ctl.nsb.step(dt_uav, meas.q, p_ed, v_ed)
-            cmd = uav_tick(ctl.uav, dt_uav, t, meas, LoopReference.of(t, ref), math.inf,
-                           meas.q[3:6]).command
-            tau_B = ctl.attitude_torque(dt_uav, sensors.attitude(state), cmd, ref)
+            tick = uav_tick(ctl.uav, dt_uav, t, meas, LoopReference.of(t, ref), math.inf,
+                            meas.q[3:6])
+            cmd = tick.command
+            tau_B = ctl.attitude_torque(dt_uav, sensors.attitude(state), tick, ref)
             thrust = cmd.thrust_N
             euler_d = np.array([cmd.roll_d, cmd.pitch_d, ref.psi_d])
             plant.set_wrench(thrust, tau_B)
